@@ -29,12 +29,15 @@ the meta-parameter ``H``.
 Only the ``m_max`` most relevant samples (the highest input weights) are used
 per query.  They are found exactly with a k-d tree (``scipy.spatial.cKDTree``)
 on bandwidth-scaled inputs, in which the squared Euclidean distance is the
-kernel distance: samples whose quaternion blocks are far from ``w = 1``, or
-whose Euler angles lie within a few bandwidths of ``+-pi``, are entered again
-with the other quaternion sign or the angle shifted by ``2 pi``, and queries
-with quaternions far from ``w = 1`` are asked with both signs; duplicates are
-merged keeping the smaller distance.  Angle wrap is exact for differences up to
-``6 H h`` (beyond that the weight is below ``exp(-18)``).  ``index="scan"``
+kernel distance: Euler angle columns are periodic dimensions of the tree
+(``boxsize``, period ``2 pi`` scaled), so angle differences are circular
+exactly and no sample is entered twice for them; samples whose quaternion
+blocks are far from ``w = 1`` are entered again with the other sign, and
+queries with quaternions far from ``w = 1`` are asked with both signs;
+duplicates are merged keeping the smaller distance.  (An earlier version
+entered samples near ``+-pi`` again shifted by ``2 pi``: with wide angle
+bandwidths every angle column doubled all rows, 2^k copies for k such
+columns, 15 M rows for KDE-GAE euler on 400 pushes.)  ``index="scan"``
 computes every distance and partially sorts them with ``np.argpartition``
 instead.  Samples further than ``max_distance`` bandwidths RMS per input
 dimension (``d > max_distance^2 D``) count as irrelevant.
@@ -56,7 +59,6 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 INDEX_KINDS = ("tree", "scan")
-_ANGLE_WRAP_BANDWIDTHS = 6.0
 
 
 def block_size(param: str) -> int:
@@ -193,12 +195,13 @@ _TAU = 1.0 / np.sqrt(2.0)
 
 
 def _variants(
-    v: FloatArray, space: KernelSpace, *, angles: bool, flip: list[NDArray[np.bool_]] | None = None
+    v: FloatArray, space: KernelSpace, *, flip: list[NDArray[np.bool_]] | None = None
 ) -> tuple[FloatArray, IntArray]:
-    """Rows of ``v`` plus sign-flipped / angle-shifted copies; returns ``(rows, owner)``.
+    """Rows of ``v`` plus sign-flipped copies; returns ``(rows, owner)``.
 
     Quaternion block ``b`` of row ``i`` is entered with both signs where
-    ``flip[b][i]`` (default: ``|w| < 1 / sqrt(2)``).
+    ``flip[b][i]`` (default: ``|w| < 1 / sqrt(2)``), so a row has at most
+    ``2^blocks`` copies.
     """
     rows = v
     owner = np.arange(v.shape[0], dtype=np.int64)
@@ -212,19 +215,25 @@ def _variants(
             extra[:, sl] *= -1.0
             rows = np.vstack([rows, extra])
             owner = np.concatenate([owner, owner[flag]])
-    if angles:
-        bw = space.bandwidth
-        for c, kind in enumerate(space.kinds):
-            if kind != "angle":
-                continue
-            margin = min(np.pi, _ANGLE_WRAP_BANDWIDTHS * bw[c])
-            flag = np.abs(rows[:, c]) > np.pi - margin
-            if np.any(flag):
-                extra = rows[flag].copy()
-                extra[:, c] -= 2.0 * np.pi * np.sign(extra[:, c])
-                rows = np.vstack([rows, extra])
-                owner = np.concatenate([owner, owner[flag]])
     return rows, owner
+
+
+def _tree_coordinates(rows: FloatArray, space: KernelSpace) -> tuple[FloatArray, FloatArray]:
+    """Bandwidth-scaled rows for the k-d tree and its ``boxsize`` (``0`` = not periodic).
+
+    Euler angle columns are mapped into ``[0, 2 pi)`` before scaling and given the
+    period ``2 pi * scale``: the tree's toroidal distance is then the circular one.
+    """
+    scale = space.scale
+    box = np.zeros(rows.shape[1])
+    ang = [i for i, k in enumerate(space.kinds) if k == "angle"]
+    out = rows * scale
+    if ang:
+        period = 2.0 * np.pi * scale[ang]
+        a = np.mod(out[:, ang], period)
+        out[:, ang] = np.where(a >= period, 0.0, a)  # np.mod of a tiny negative can round up to the period
+        box[ang] = period
+    return out, box
 
 
 def _query_flips(x: FloatArray, space: KernelSpace, bounds: list[FloatArray]) -> list[NDArray[np.bool_]]:
@@ -314,7 +323,7 @@ class FactorDensity:
         self.y_space_ = KernelSpace(self.param, 1, self.H * hy)
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
         if self.index == "tree":
-            rows, owner = _variants(X, self.x_space_, angles=True)
+            rows, owner = _variants(X, self.x_space_)
             self.quat_bounds_ = []
             for sl in self.x_space_.quat_blocks():
                 once = np.abs(X[:, sl.stop - 1]) >= _TAU
@@ -323,7 +332,8 @@ class FactorDensity:
             self.owner_ = owner
             counts = np.bincount(owner, minlength=X.shape[0])
             self.max_variants_ = int(counts.max())
-            self.tree_ = cKDTree(rows * self.x_space_.scale)
+            coords, box = _tree_coordinates(rows, self.x_space_)
+            self.tree_ = cKDTree(coords, boxsize=box if np.any(box) else None)
         return self
 
     def get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
@@ -368,7 +378,7 @@ class FactorDensity:
             logw = np.where(dd <= self.d_max_, -0.5 * dd, -np.inf)
             return idx.astype(np.int64), logw
         flips = _query_flips(x, self.x_space_, self.quat_bounds_)
-        qrows, qowner = _variants(x, self.x_space_, angles=False, flip=flips)
+        qrows, qowner = _variants(x, self.x_space_, flip=flips)
         n_aug = self.tree_.n
         k_full = int(min(n_aug, m * self.max_variants_))
         k0 = int(min(k_full, m * min(self.max_variants_, 2)))
@@ -387,7 +397,7 @@ class FactorDensity:
     def _tree_query(
         self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int
     ) -> tuple[IntArray, FloatArray, FloatArray]:
-        dist, sidx = self.tree_.query(qrows * self.x_space_.scale, k=kq,
+        dist, sidx = self.tree_.query(_tree_coordinates(qrows, self.x_space_)[0], k=kq,
                                       distance_upper_bound=np.sqrt(self.d_max_))
         dist = np.asarray(dist).reshape(qrows.shape[0], kq)
         sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)

@@ -66,6 +66,31 @@ def test_neighbours_match_bruteforce(param: str, index: str) -> None:
         np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
 
 
+def test_wide_euler_bandwidths_stay_exact_without_copies() -> None:
+    """Wide angle bandwidths (H = 4, four arbitrary rotations): exact circular neighbours, one tree row per sample.
+
+    The tree used to enter samples near +-pi again shifted by 2 pi; here every
+    angle is "near" and that meant 2^8 copies of each row.
+    """
+    rng = np.random.default_rng(3)
+    n, n_x = 300, 4
+    rots = [Rotation.random(n, random_state=10 + b) for b in range(n_x)]
+    X = np.hstack([_vectors(r, rng.normal(0, 0.05, (n, 3)), "euler") for r in rots])
+    Y = _vectors(Rotation.random(n, random_state=20), rng.normal(0, 0.01, (n, 3)), "euler")
+    f = FactorDensity(param="euler", n_x=n_x, H=4.0, m_max=30, max_distance=50.0).fit(X, Y)
+    assert f.tree_.n == n
+    Q = np.hstack([_vectors(Rotation.random(5, random_state=30 + b), rng.normal(0, 0.05, (5, 3)), "euler")
+                   for b in range(n_x)])
+    Q[0, 3] = np.pi  # on the seam itself
+    Q[1, 5] = -np.pi
+    idx, logw = f.neighbours(Q)
+    bw = f.x_space_.bandwidth
+    for k in range(Q.shape[0]):
+        d = np.array([_brute_distance(Q[k], X[j], bw, "euler") for j in range(n)])
+        np.testing.assert_allclose(np.sort(-2.0 * logw[k]), np.sort(d)[:30], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("param", PARAMS)
 def test_log_kernel_sum_matches_full_sum(param: str) -> None:
     X, Y = _data(param, 150, 1, 3)
