@@ -75,7 +75,8 @@ class ArmDriver(Node):
         d("sample_rate", 30.0, "samples per simulated s while moving (fake backend)")
         d("still_time", 1.0, "s the finger rests at the start and at the end of a push")
         d("watchdog_timeout", 2.0, "s without a backend sample before the arm is stopped")
-        d("episode_wait", 5.0, "s to wait for the recorder's episode index after a push")
+        # longer than the recorder's settle_timeout (5 s), or a slow episode is reported as -1
+        d("episode_wait", 8.0, "s to wait for the recorder's episode index after a push")
         d("camera_rate", 0.0, "fake backend: camera frames per simulated s (0 = no camera)")
         d("publish_object_pose", True, "publish the backend's true object pose")
         d("katana_url", "", "katana backend: tcp://host:port or a serial device ('' = environment or default)")

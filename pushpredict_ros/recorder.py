@@ -168,7 +168,10 @@ class Recorder(Node):
         d("object_id", "", "object id when the push event names none")
         d("kind", "unknown", "episode kind (forward, backward, down, real, unknown)")
         d("source", "ros", "episode source label")
-        d("settle_timeout", 2.0, "s to wait for both pose streams to pass a push's end")
+        # > Fast DDS's default heartbeat period (3 s): a reliable sample lost at the end of a burst
+        # (the last poses of a fast push) is repaired only after the next heartbeat, and the reader
+        # delivers nothing newer until then (2 s refused such pushes on a loaded machine).
+        d("settle_timeout", 5.0, "s to wait for both pose streams to pass a push's end")
         d("buffer_seconds", 300.0, "s of pose samples kept")
         g = self.get_parameter
         self.rate = float(g("rate").value)

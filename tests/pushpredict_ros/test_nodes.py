@@ -393,6 +393,59 @@ def test_cut_episode_resamples_exactly_and_checks_coverage() -> None:
     assert list(s.stamps) == [2.0, 3.0, 4.0]
 
 
+def test_recorder_waits_for_poses_repaired_after_a_heartbeat(rclpy_context: Context, tmp_path: Path) -> None:
+    """The last poses of a push arrive 3.5 s after its end event: still one episode.
+
+    That is what a reliable sample lost at the end of a burst looks like to the recorder:
+    Fast DDS repairs it after its next heartbeat (every 3 s by default) and delivers nothing
+    newer before. With the old 2 s settle timeout such a push was refused (a CI flake).
+    """
+    import json
+
+    from std_msgs.msg import String
+
+    from pushpredict_ros.conversions import pose_stamped
+
+    rec = Recorder(context=rclpy_context, parameter_overrides=[Parameter("dataset_dir", value=str(tmp_path))])
+    src = Node("test_recorder_late_source", context=rclpy_context)
+    got: list[PushEpisode] = []
+    src.create_subscription(PushEpisode, C.EPISODES, got.append, C.EPISODE_QOS)
+    fpub = src.create_publisher(type(pose_stamped([0, 0, 0], Q0, 0.0)), C.FINGER_POSE, C.STATE_QOS)
+    opub = src.create_publisher(type(pose_stamped([0, 0, 0], Q0, 0.0)), C.OBJECT_POSE, C.STATE_QOS)
+    epub = src.create_publisher(String, C.PUSH_EVENT, C.EVENT_QOS)
+    ex, _ = _spin(rclpy_context, rec, src)
+    try:
+        deadline = time.monotonic() + 10.0
+        while (fpub.get_subscription_count() < 1 or epub.get_subscription_count() < 1) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        t0, t1 = 100.0, 102.0
+        ts = t0 + np.arange(0, 61) / 30.0  # 30 Hz samples over [t0, t1]
+        tail = ts > t1 - 0.14  # the last four of them are "repaired" late
+
+        def send(stamps: np.ndarray) -> None:
+            for t in stamps:
+                fpub.publish(pose_stamped([0.3 + 0.01 * (t - t0), 0.0, 0.075], Q0, float(t)))
+                opub.publish(pose_stamped([0.4 + 0.005 * (t - t0), 0.0, 0.075], Q0, float(t)))
+
+        epub.publish(String(data=json.dumps({"event": "start", "push_id": "late", "t": t0, "object_id": "box"})))
+        send(ts[~tail])
+        time.sleep(0.3)
+        epub.publish(String(data=json.dumps({"event": "end", "push_id": "late", "t": t1, "completed": True})))
+        time.sleep(3.5)
+        send(np.append(ts[tail], t1 + 1 / 30.0))  # the repaired tail, then an idle pose
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [m.episode_id for m in got] == ["late"]
+        (ep,) = read_dataset(tmp_path)
+        assert ep.n_steps == 30
+        np.testing.assert_allclose(ep.finger_pos[-1, 0], 0.3 + 0.01 * (t1 - t0), atol=1e-9)
+    finally:
+        ex.shutdown(timeout_sec=2)
+        rec.destroy_node()
+        src.destroy_node()
+
+
 def test_dataset_folder_and_errors(tmp_path: Path, rclpy_context: Context) -> None:
     write_episodes(tmp_path / "episode_000000.mcap", [_episode(dx=0.001)])
     write_episodes(tmp_path / "episode_000001.mcap", [_episode(dx=0.002)])
