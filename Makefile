@@ -42,7 +42,7 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check pushpredict pushpredict_core pushpredict_ros rig_sim tests bench
-	$(BIN)/mypy pushpredict pushpredict_core
+	$(BIN)/mypy pushpredict pushpredict_core pushpredict_ros rig_sim
 
 demo: setup
 	$(BIN)/python -m pushpredict.demo --out out/demo

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -26,6 +25,7 @@ import numpy as np
 import pytest
 import rclpy
 import yaml
+from launched_suite import LaunchedSuite
 from rclpy.context import Context
 
 from pushpredict_core.metrics import push_errors, step_errors
@@ -40,7 +40,7 @@ TRAIN_PUSHES = 12
 RETRAIN_EVERY = 4
 
 
-class Suite:
+class Suite(LaunchedSuite):
     def __init__(self, root: Path, domain: int) -> None:
         self.root = root
         self.dataset = root / "dataset"
@@ -80,41 +80,7 @@ class Suite:
         }
         path = root / "suite.yaml"
         path.write_text(yaml.safe_dump(cfg))
-        env = ros_environment(domain)
-        env["PYTHONPATH"] = str(REPO) + (
-            os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else ""
-        )
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pushpredict_ros.launcher", str(path)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            env=env,
-            text=True,
-        )
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def pid(self, name: str) -> int:
-        pids = [
-            int(m.group(1))
-            for line in self.lines
-            if (m := re.search(rf"started {name} \(pid (\d+)\)", line))
-        ]
-        return pids[-1]
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            return self.proc.wait(timeout=20)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
+        super().__init__(path, domain)
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,6 @@ not bit-identical to the simulator's true pose (published by the arm driver on
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -25,6 +21,7 @@ import pytest
 import rclpy
 import yaml
 from geometry_msgs.msg import PoseStamped
+from launched_suite import LaunchedSuite
 from rclpy.context import Context
 from scipy.spatial.transform import Rotation
 
@@ -34,7 +31,6 @@ from pushpredict_ros import common as C
 from pushpredict_ros.clients import SuiteClient
 from pushpredict_ros.conversions import pose_arrays, stamp_to_sec
 from pushpredict_ros.recorder import read_dataset
-from pushpredict_ros.ros_env import ros_environment
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "pushpredict_ros" / "config" / "fake_rig_tracked.yaml"
@@ -46,7 +42,7 @@ def _node(cfg: dict[str, Any], name: str) -> dict[str, Any]:
     return next(n for n in cfg["nodes"] if n["name"] == name)
 
 
-class TrackedSuite:
+class TrackedSuite(LaunchedSuite):
     """The tracked-rig launch config, started by the launcher in a subprocess."""
 
     def __init__(self, root: Path, domain: int) -> None:
@@ -63,28 +59,7 @@ class TrackedSuite:
         arm["world"] = str(REPO / arm["world"])
         path = root / "suite.yaml"
         path.write_text(yaml.safe_dump(cfg))
-        env = ros_environment(domain)
-        env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "pushpredict_ros.launcher", str(path)],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True,
-        )
-        self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            return self.proc.wait(timeout=20)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
+        super().__init__(path, domain)
 
 
 class TruthRecorder:
