@@ -34,7 +34,12 @@ kernel distance: Euler angle columns are periodic dimensions of the tree
 exactly and no sample is entered twice for them; samples whose quaternion
 blocks are far from ``w = 1`` are entered again with the other sign, and
 queries with quaternions far from ``w = 1`` are asked with both signs;
-duplicates are merged keeping the smaller distance.  (An earlier version
+duplicates are merged keeping the smaller distance.  Where those copies would
+exceed ``TREE_COPY_BUDGET`` rows per sample on average (many quaternion blocks far
+from ``w = 1``, e.g. a rolling cylinder in KDE-GAE: up to 2^6 copies) the factor
+scans instead, which is exact too and there the faster (measured: 67 ms against
+30 s per query on 20 cylinder pushes; 144 against 225 ms at 5.7 copies on 400 box
+pushes; the tree wins below about 3).  (An earlier version
 entered samples near ``+-pi`` again shifted by ``2 pi``: with wide angle
 bandwidths every angle column doubled all rows, 2^k copies for k such
 columns, 15 M rows for KDE-GAE euler on 400 pushes.)  ``index="scan"``
@@ -59,6 +64,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 INDEX_KINDS = ("tree", "scan")
+#: ``index="tree"`` scans instead when the tree would hold more rows than this many per sample.
+TREE_COPY_BUDGET = 3.0
 
 
 def block_size(param: str) -> int:
@@ -261,7 +268,8 @@ class FactorDensity:
     n_x : number of input transforms ``D^x`` (``D^y`` is 1).
     H : bandwidth meta-parameter (> 0).
     m_max : number of most relevant samples used per query.
-    index : ``tree`` (k-d tree) or ``scan`` (full distance scan + partial sort).
+    index : ``tree`` (k-d tree; a scan where sign copies exceed ``TREE_COPY_BUDGET``) or ``scan``
+        (full distance scan + partial sort). ``search_`` says which one a fitted factor uses.
     min_bandwidth : floor of the rule-of-thumb bandwidths (before ``H``).
     max_distance : relevance cut-off in bandwidths (RMS per input dimension).
     """
@@ -322,8 +330,12 @@ class FactorDensity:
         self.x_space_ = KernelSpace(self.param, self.n_x, self.H * hx)
         self.y_space_ = KernelSpace(self.param, 1, self.H * hy)
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
+        self.search_ = self.index
         if self.index == "tree":
             rows, owner = _variants(X, self.x_space_)
+            if rows.shape[0] > TREE_COPY_BUDGET * X.shape[0]:
+                self.search_ = "scan"
+                return self
             self.quat_bounds_ = []
             for sl in self.x_space_.quat_blocks():
                 once = np.abs(X[:, sl.stop - 1]) >= _TAU
@@ -366,7 +378,7 @@ class FactorDensity:
         self._require()
         x = np.atleast_2d(x)
         m = int(min(self.m_max, self.X_.shape[0]))
-        if self.index == "scan":
+        if self.search_ == "scan":
             # chunks of queries bound the (chunk, M, angles) temporaries of Euler distances
             step = max(1, int(2e6 // max(self.X_.shape[0], 1)))
             d = np.vstack([self.x_space_.pairwise(x[i:i + step], self.X_) for i in range(0, x.shape[0], step)])

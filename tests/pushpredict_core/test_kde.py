@@ -55,6 +55,7 @@ def _brute_distance(a: np.ndarray, b: np.ndarray, bw: np.ndarray, param: str) ->
 def test_neighbours_match_bruteforce(param: str, index: str) -> None:
     X, Y = _data(param, 400, 2, 1)
     f = FactorDensity(param=param, n_x=2, H=0.8, m_max=25, index=index, max_distance=50.0).fit(X, Y)
+    assert f.search_ == index  # one arbitrary block: about 1.7 tree rows per sample, below the budget
     Q, _ = _data(param, 6, 2, 7)
     idx, logw = f.neighbours(Q)
     bw = f.x_space_.bandwidth
@@ -88,6 +89,26 @@ def test_wide_euler_bandwidths_stay_exact_without_copies() -> None:
     for k in range(Q.shape[0]):
         d = np.array([_brute_distance(Q[k], X[j], bw, "euler") for j in range(n)])
         np.testing.assert_allclose(np.sort(-2.0 * logw[k]), np.sort(d)[:30], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("param", ["quat", "vmf"])
+def test_many_sign_copies_fall_back_to_an_exact_scan(param: str) -> None:
+    """Four arbitrary rotations: up to 16 sign copies per sample, so the tree gives way to a scan."""
+    rng = np.random.default_rng(5)
+    n, n_x = 300, 4
+    X = np.hstack([_vectors(Rotation.random(n, random_state=40 + b), rng.normal(0, 0.05, (n, 3)), param)
+                   for b in range(n_x)])
+    Y = _vectors(Rotation.random(n, random_state=50), rng.normal(0, 0.01, (n, 3)), param)
+    f = FactorDensity(param=param, n_x=n_x, H=1.0, m_max=20, max_distance=50.0).fit(X, Y)
+    assert f.index == "tree" and f.search_ == "scan" and not hasattr(f, "tree_")
+    Q = np.hstack([_vectors(Rotation.random(4, random_state=60 + b), rng.normal(0, 0.05, (4, 3)), param)
+                   for b in range(n_x)])
+    idx, logw = f.neighbours(Q)
+    bw = f.x_space_.bandwidth
+    for k in range(Q.shape[0]):
+        d = np.array([_brute_distance(Q[k], X[j], bw, param) for j in range(n)])
+        np.testing.assert_allclose(np.sort(-2.0 * logw[k]), np.sort(d)[:20], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
 
 
