@@ -60,19 +60,25 @@ def mean_se(values: Sequence[float]) -> tuple[float, float, int]:
     return float(v.mean()), se, int(v.size)
 
 
-def aggregate(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Pool per-push errors over folds: one row per (label, size)."""
+def aggregate(results: Sequence[Mapping[str, Any]], *, pool_sizes: bool = False) -> list[dict[str, Any]]:
+    """Pool per-push errors over folds: one row per (label, size).
+
+    ``pool_sizes``: one row per label over every training size (R1, whose folds train on
+    as many pushes as each object has; the row's ``size`` is the largest, ``sizes`` all).
+    """
     groups: dict[tuple[str, int], list[Mapping[str, Any]]] = {}
     for r in results:
-        groups.setdefault((r["label"], int(r["size"])), []).append(r)
+        groups.setdefault((r["label"], 0 if pool_sizes else int(r["size"])), []).append(r)
     rows = []
-    for (label, size), cells in groups.items():
+    for (label, _), cells in groups.items():
         pushes = [p for c in cells for p in c["per_push"]]
+        sizes = sorted({int(c["size"]) for c in cells})
         row: dict[str, Any] = {
             "label": label,
             "predictor": cells[0]["predictor"],
             "param": cells[0]["param"],
-            "size": size,
+            "size": sizes[-1],
+            "sizes": sizes,
             "pushes": len(pushes),
             "folds": len(cells),
             "failed_cells": sum(1 for c in cells if c.get("error")),
@@ -144,10 +150,10 @@ def write_all(
     csv_rows: list[dict[str, Any]] = []
     md = ["# Experiment results\n", f"Profile `{manifest['profile']['name']}`, seed {manifest['seed']}.\n"]
     for exp in exps:
-        rows = aggregate(results[exp.name])
+        rows = aggregate(results[exp.name], pool_sizes=exp.real)
         summary[exp.name] = rows
         for r in rows:
-            csv_rows.append({"experiment": exp.name, **{k: v for k, v in r.items() if k != "errors"}})
+            csv_rows.append({"experiment": exp.name, **{k: v for k, v in r.items() if k not in ("errors", "sizes")}})
         md.append(f"\n## {exp.name}: {exp.title}\n")
         for measure, title in (("E_av_norm", "normalised average error"), ("E_f_norm", "normalised final error")):
             table = (

@@ -82,25 +82,14 @@ def best_learner(rows: Sequence[Mapping[str, Any]], size: int) -> str | None:
 def _compare(summary_rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]],
              baselines: Sequence[str], *, all_sizes: bool = False) -> dict[str, Any]:
     """The best learner against ``baselines`` at the largest size (``all_sizes``: over every
-    cell, for R1 whose folds train on different sizes)."""
+    cell, for R1 whose folds train on different sizes; its summary rows pool all sizes, see
+    :func:`pushpredict.experiments.report.aggregate`)."""
     size = max(int(r["size"]) for r in summary_rows)
-    if all_sizes:
-        best = _best_overall(cells)
-    else:
-        best = best_learner(summary_rows, size)
+    best = best_learner(summary_rows, size)
     res: dict[str, Any] = {"size": "all" if all_sizes else size, "learner": best}
     for b in baselines:
         res[b] = paired(cells, best, b, None if all_sizes else size) if best else {"outcome": "no data"}
     return res
-
-
-def _best_overall(cells: Sequence[Mapping[str, Any]]) -> str | None:
-    vals: dict[str, list[float]] = {}
-    for c in cells:
-        if _is_learned(c["label"]) and not c.get("error"):
-            vals.setdefault(c["label"], []).extend(float(p["e_av_norm"]) for p in c["per_push"])
-    scored = {k: float(np.mean([x for x in v if math.isfinite(x)])) for k, v in vals.items() if v}
-    return min(scored, key=lambda k: scored[k]) if scored else None
 
 
 def verdicts(summary: Mapping[str, Sequence[Mapping[str, Any]]],

@@ -73,7 +73,33 @@ def test_real_data_pairs_cells_of_equal_fold_and_size_by_plan_order() -> None:
                 cells.append({"experiment": "R1", "label": label, "predictor": label.split()[0], "param": None,
                               "size": 12, "fold": f, "error": None,
                               "per_push": [{"e_av_norm": e, "e_f_norm": e, "e_av": 0.0, "e_f": 0.0}]})
-    v = verdicts({"R1": aggregate(cells)}, {"R1": cells})
+    v = verdicts({"R1": aggregate(cells, pool_sizes=True)}, {"R1": cells})
     c = v["R1"]["experiments"]["R1"]["static"]
     assert c["n"] == 6 and c["diff"] == pytest.approx(-0.3) and c["mean_b"] == pytest.approx(np.mean(truth["static"]))
     assert v["R1"]["supported"]
+
+
+def test_real_data_rows_pool_every_training_size() -> None:
+    """R1's folds train on different sizes: its table row and its best learner use all pushes.
+
+    (Keyed by label alone, the table used to show only the last size's pushes, and the verdict
+    could name a learner other than the table's best.)
+    """
+    cells = []
+    errs: dict[str, list[float]] = {"KDE-GA quat": [], "KDE-GAE quat": []}
+    for size, n_cells, ga, gae in ((12, 4, 0.30, 0.40), (20, 1, 0.50, 0.45)):
+        for f in range(n_cells):
+            for label, e in (("KDE-GA quat", ga), ("KDE-GAE quat", gae), ("static", 0.7)):
+                v = e + 0.01 * f
+                errs.setdefault(label, []).append(v)
+                cells.append({"experiment": "R1", "label": label, "predictor": label.split()[0], "param": None,
+                              "size": size, "fold": f, "error": None,
+                              "per_push": [{"e_av_norm": v, "e_f_norm": v, "e_av": 0.0, "e_f": 0.0}]})
+    rows = aggregate(cells, pool_sizes=True)
+    by = {r["label"]: r for r in rows}
+    assert len(rows) == 3 and by["KDE-GA quat"]["sizes"] == [12, 20] and by["KDE-GA quat"]["pushes"] == 5
+    for label, r in by.items():
+        assert r["E_av_norm"] == pytest.approx(np.mean(errs[label]))
+    v = verdicts({"R1": rows}, {"R1": cells})
+    assert v["R1"]["experiments"]["R1"]["learner"] == "KDE-GA quat"  # best pooled (0.36 vs 0.41), not at size 20
+    assert v["R1"]["experiments"]["R1"]["static"]["n"] == 5
