@@ -176,26 +176,43 @@ class KernelSpace:
         (one batched matrix product each, the sign choice being ``-2 |u.v|``);
         Euler angles are differenced circularly.
         """
+        return self.pairwise_prepared(a, self.prepare(b))
+
+    def prepare(self, b: FloatArray) -> dict[str, Any]:
+        """The parts of :meth:`pairwise` that depend on ``b`` alone (scaled, transposed blocks and
+        their squared norms), so that a fixed ``b`` (a factor's samples) is not rescaled per query."""
         s = self.scale
-        sa = a * s
         sb = b * s
         kinds = self.kinds
         pos = [i for i, k in enumerate(kinds) if k in ("pos", "beta")]
         ang = [i for i, k in enumerate(kinds) if k == "angle"]
-        d = _sq_expand(sa[..., pos], sb[..., pos], absolute=False)
-        for sl in self.quat_blocks():
-            d = d + _sq_expand(sa[..., sl], sb[..., sl], absolute=True)
+        blocks = []
+        col_sets: list[list[int] | slice] = [pos, *self.quat_blocks()]
+        for cols in col_sets:
+            v = sb[..., cols]
+            # a transposed view, as pairwise() always used: a contiguous copy makes the scan ~2x faster
+            # again but rounds the matrix product differently (distances change in the last bits)
+            blocks.append((np.swapaxes(v, -1, -2), np.sum(v * v, axis=-1)[..., None, :]))
+        return {"pos": pos, "ang": ang, "blocks": blocks, "b_ang": b[..., None, :, ang] if ang else None}
+
+    def pairwise_prepared(self, a: FloatArray, prep: dict[str, Any]) -> FloatArray:
+        """:meth:`pairwise` of ``a`` against the rows :meth:`prepare` was given."""
+        s = self.scale
+        sa = a * s
+        pos, ang = prep["pos"], prep["ang"]
+        d: FloatArray | None = None
+        col_sets: list[list[int] | slice] = [pos, *self.quat_blocks()]
+        for k, (cols, (vt, vv)) in enumerate(zip(col_sets, prep["blocks"], strict=True)):
+            u = sa[..., cols]
+            uu = np.sum(u * u, axis=-1)[..., :, None]
+            uv = u @ vt
+            part = uu + vv - 2.0 * (uv if k == 0 else np.abs(uv))
+            d = part if d is None else d + part
+        assert d is not None
         if ang:
-            diff = circular_difference(a[..., :, None, ang], b[..., None, :, ang]) * s[ang]
+            diff = circular_difference(a[..., :, None, ang], prep["b_ang"]) * s[ang]
             d = d + np.sum(diff * diff, axis=-1)
         return np.maximum(d, 0.0)
-
-
-def _sq_expand(u: FloatArray, v: FloatArray, *, absolute: bool) -> FloatArray:
-    uu = np.sum(u * u, axis=-1)[..., :, None]
-    vv = np.sum(v * v, axis=-1)[..., None, :]
-    uv = u @ np.swapaxes(v, -1, -2)
-    return uu + vv - 2.0 * (np.abs(uv) if absolute else uv)
 
 
 _TAU = 1.0 / np.sqrt(2.0)
@@ -331,6 +348,7 @@ class FactorDensity:
         self.y_space_ = KernelSpace(self.param, 1, self.H * hy)
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
         self.search_ = self.index
+        self.scan_prep_: dict[str, Any] | None = None  # the scan's per-sample constants, made on first use
         if self.index == "tree":
             rows, owner = _variants(X, self.x_space_)
             if rows.shape[0] > TREE_COPY_BUDGET * X.shape[0]:
@@ -381,7 +399,10 @@ class FactorDensity:
         if self.search_ == "scan":
             # chunks of queries bound the (chunk, M, angles) temporaries of Euler distances
             step = max(1, int(2e6 // max(self.X_.shape[0], 1)))
-            d = np.vstack([self.x_space_.pairwise(x[i:i + step], self.X_) for i in range(0, x.shape[0], step)])
+            if self.scan_prep_ is None:
+                self.scan_prep_ = self.x_space_.prepare(self.X_)
+            d = np.vstack([self.x_space_.pairwise_prepared(x[i:i + step], self.scan_prep_)
+                           for i in range(0, x.shape[0], step)])
             if m < d.shape[1]:
                 idx = np.argpartition(d, m - 1, axis=1)[:, :m]
             else:

@@ -176,3 +176,16 @@ def test_errors() -> None:
         FactorDensity(param="quat", n_x=1, index="ball").fit(X, Y)
     with pytest.raises(NotFittedError, match="before fit"):
         FactorDensity(param="quat", n_x=1).neighbours(X)
+
+
+def test_scan_constants_follow_a_refit() -> None:
+    """The scan keeps per-sample constants between queries; fitting other samples replaces them."""
+    X, Y = _data("quat", 200, 1, 11)
+    f = FactorDensity(param="quat", n_x=1, index="scan", m_max=5).fit(X, Y)
+    f.neighbours(X[:2])
+    X2 = X.copy()
+    X2[:, :3] += 1.0
+    f.fit(X2, Y)
+    idx, logw = f.neighbours(X2[:3])
+    np.testing.assert_array_equal(idx[np.arange(3), np.argmax(logw, axis=1)], [0, 1, 2])
+    np.testing.assert_allclose(logw.max(axis=1), 0.0, atol=1e-9)
