@@ -39,10 +39,7 @@ exceed ``TREE_COPY_BUDGET`` rows per sample on average (many quaternion blocks f
 from ``w = 1``, e.g. a rolling cylinder in KDE-GAE: up to 2^6 copies) the factor
 scans instead, which is exact too and there the faster (measured: 67 ms against
 30 s per query on 20 cylinder pushes; 144 against 225 ms at 5.7 copies on 400 box
-pushes; the tree wins below about 3).  (An earlier version
-entered samples near ``+-pi`` again shifted by ``2 pi``: with wide angle
-bandwidths every angle column doubled all rows, 2^k copies for k such
-columns, 15 M rows for KDE-GAE euler on 400 pushes.)  ``index="scan"``
+pushes; the tree wins below about 3).  ``index="scan"``
 computes every distance and partially sorts them with ``np.argpartition``
 instead.  Samples further than ``max_distance`` bandwidths RMS per input
 dimension (``d > max_distance^2 D``) count as irrelevant.
@@ -245,8 +242,8 @@ def _variants(
 def _tree_coordinates(rows: FloatArray, space: KernelSpace) -> tuple[FloatArray, FloatArray]:
     """Bandwidth-scaled rows for the k-d tree and its ``boxsize`` (``0`` = not periodic).
 
-    Euler angle columns are mapped into ``[0, 2 pi)`` before scaling and given the
-    period ``2 pi * scale``: the tree's toroidal distance is then the circular one.
+    Scaled Euler angle columns are wrapped into ``[0, 2 pi * scale)`` and given that
+    period: the tree's toroidal distance is then the circular one.
     """
     scale = space.scale
     box = np.zeros(rows.shape[1])
