@@ -605,7 +605,10 @@ def _report_only(
         done.append(e)
     if not done:
         raise ValidationError(f"{out}: none of {', '.join(names)} is finished")
+    old = out / "manifest.json"
+    # keep what only the computing run knows (its wall time, jobs, scheduler)
     manifest = {
+        **(json.loads(old.read_text()) if old.exists() else {}),
         "experiments": [e.name for e in done],
         "unfinished": unfinished,
         "report_only": True,

@@ -212,6 +212,8 @@ def test_report_only_reports_finished_experiments_and_computes_nothing(tmp_path:
         assert len(list((run_dir / "cells").glob("*.json"))) == n_cells  # nothing computed
         manifest = json.loads((run_dir / "manifest.json").read_text())
         assert manifest["experiments"] == ["L2"] and manifest["unfinished"] == ["L3"] and manifest["report_only"]
+        ran = json.loads(saved["manifest.json"])
+        assert manifest["wall_s"] == ran["wall_s"] and manifest["jobs"] == ran["jobs"]  # the run's own facts kept
         tables = (run_dir / "tables.md").read_text()
         assert "## L2" in tables and "## L3" not in tables
     finally:
