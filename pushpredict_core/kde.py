@@ -478,8 +478,11 @@ class FactorDensity:
         Rows without relevant samples give the training output of their first slot
         (callers check the weights).
         """
-        w = np.exp(logw - np.max(logw, axis=1, keepdims=True, initial=-np.inf, where=np.isfinite(logw)))
-        w = np.where(np.isfinite(logw), w, 0.0)
+        finite = np.isfinite(logw)
+        top = np.max(logw, axis=1, keepdims=True, initial=-np.inf, where=finite)
+        # rows without a finite weight: any finite shift will do, their weights are zeroed below
+        w = np.exp(logw - np.where(np.isfinite(top), top, 0.0))
+        w = np.where(finite, w, 0.0)
         tot = w.sum(axis=1, keepdims=True)
         cdf = np.cumsum(w, axis=1) / np.where(tot > 0, tot, 1.0)
         u = rng.random((idx.shape[0], n))

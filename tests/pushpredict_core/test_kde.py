@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -134,6 +136,21 @@ def test_no_relevant_sample_gives_minus_inf() -> None:
     idx, logw = f.neighbours(far)
     assert np.all(np.isneginf(logw))
     assert np.all(np.isneginf(f.log_kernel_sum(idx, logw, Y[None, :2])))
+
+
+def test_sample_without_relevant_samples_gives_first_slot_quietly() -> None:
+    X, Y = _data("quat", 100, 1, 2)
+    f = FactorDensity(param="quat", n_x=1, H=0.5, m_max=10).fit(X, Y)
+    far = np.vstack([X[:1], X[:1]])
+    far[1, :3] = 100.0  # row 1 has no sample within reach, row 0 does
+    idx, logw = f.neighbours(far)
+    assert np.all(np.isneginf(logw[1])) and np.any(np.isfinite(logw[0]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "invalid value" from -inf - -inf
+        s = f.sample(idx, logw, 20, np.random.default_rng(0))
+    assert np.all(np.isfinite(s))
+    spread = np.linalg.norm(s[1, :, :3] - Y[idx[1, 0], :3], axis=-1)
+    assert np.all(spread < 6 * f.y_space_.bandwidth[:3].max())
 
 
 def test_sample_near_training_outputs() -> None:
