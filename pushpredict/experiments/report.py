@@ -189,7 +189,7 @@ def _plots(
 ) -> list[Path]:
     made: list[Path] = []
     if exp.name.startswith("L") and exp.sizes:
-        wanted = ["KDEF-G quat", "KDEF-GA quat", "KDEF-GAE quat", "LWPR-G euler", "static", "attached"]
+        wanted = ["KDEF-G quat", "KDEF-GA quat", "KDEF-GAE quat", "LWPR-G euler", "physics", "static", "attached"]
         sizes = sorted({int(r["size"]) for r in rows})
         for measure in ("E_av_norm", "E_f_norm"):
             curves = {}
