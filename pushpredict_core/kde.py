@@ -190,16 +190,16 @@ class KernelSpace:
             # a transposed view, as pairwise() always used: a contiguous copy makes the scan ~2x faster
             # again but rounds the matrix product differently (distances change in the last bits)
             blocks.append((np.swapaxes(v, -1, -2), np.sum(v * v, axis=-1)[..., None, :]))
-        return {"pos": pos, "ang": ang, "blocks": blocks, "b_ang": b[..., None, :, ang] if ang else None}
+        return {"cols": col_sets, "ang": ang, "blocks": blocks, "b_ang": b[..., None, :, ang] if ang else None}
 
     def pairwise_prepared(self, a: FloatArray, prep: dict[str, Any]) -> FloatArray:
         """:meth:`pairwise` of ``a`` against the rows :meth:`prepare` was given."""
         s = self.scale
         sa = a * s
-        pos, ang = prep["pos"], prep["ang"]
+        ang = prep["ang"]
         d: FloatArray | None = None
-        col_sets: list[list[int] | slice] = [pos, *self.quat_blocks()]
-        for k, (cols, (vt, vv)) in enumerate(zip(col_sets, prep["blocks"], strict=True)):
+        # block 0 holds the positions (plain dot product), the others quaternions (sign-free |u.v|)
+        for k, (cols, (vt, vv)) in enumerate(zip(prep["cols"], prep["blocks"], strict=True)):
             u = sa[..., cols]
             uu = np.sum(u * u, axis=-1)[..., :, None]
             uv = u @ vt
