@@ -337,12 +337,38 @@ class FactorDensity:
         dim = X.shape[1] + Y.shape[1]
         hx = rule_of_thumb(X, self.param, self.n_x, dim_total=dim, min_bandwidth=self.min_bandwidth)
         hy = rule_of_thumb(Y, self.param, 1, dim_total=dim, min_bandwidth=self.min_bandwidth)
-        return self._set(X, Y, hx, hy)
+        return self._set(X, Y, hx, hy, self._scales(None, self.n_x), self._scales(None, 1))
 
-    def _set(self, X: FloatArray, Y: FloatArray, hx: FloatArray, hy: FloatArray) -> FactorDensity:
-        self.X_, self.Y_, self.hx_, self.hy_ = X, Y, hx, hy
-        self.x_space_ = KernelSpace(self.param, self.n_x, self.H * hx)
-        self.y_space_ = KernelSpace(self.param, 1, self.H * hy)
+    def _scales(self, blocks: FloatArray | None, n_blocks: int) -> FloatArray:
+        """Per-column multipliers from per-block ones ``(2 n_blocks,)`` (position, rotation of each transform)."""
+        size = block_size(self.param)
+        if blocks is None:
+            return np.ones(n_blocks * size)
+        b = np.asarray(blocks, dtype=np.float64)
+        if b.shape != (2 * n_blocks,) or not np.all(np.isfinite(b)) or np.any(b <= 0) or np.any(b > 1e3):
+            raise ValidationError(
+                f"bandwidth scales: expected {2 * n_blocks} positive finite values <= 1000 "
+                f"(position and rotation of each transform), got {np.asarray(blocks).tolist()}"
+            )
+        return np.repeat(np.stack([b[0::2], b[1::2]], axis=1), [3, size - 3], axis=1).ravel()
+
+    def block_scales(self) -> tuple[FloatArray, FloatArray]:
+        """Current per-block multipliers of the rule-of-thumb bandwidths: inputs ``(2 D^x,)``, output ``(2,)``."""
+        self._require()
+        return _per_block(self.sx_, self.param), _per_block(self.sy_, self.param)
+
+    def with_block_scales(self, x_blocks: FloatArray, y_blocks: FloatArray) -> FactorDensity:
+        """Use bandwidths ``H h sx`` / ``H h sy`` (``h`` rule of thumb, per-block multipliers); returns ``self``."""
+        self._require()
+        return self._set(self.X_, self.Y_, self.hx_, self.hy_,
+                         self._scales(x_blocks, self.n_x), self._scales(y_blocks, 1))
+
+    def _set(
+        self, X: FloatArray, Y: FloatArray, hx: FloatArray, hy: FloatArray, sx: FloatArray, sy: FloatArray
+    ) -> FactorDensity:
+        self.X_, self.Y_, self.hx_, self.hy_, self.sx_, self.sy_ = X, Y, hx, hy, sx, sy
+        self.x_space_ = KernelSpace(self.param, self.n_x, self.H * hx * sx)
+        self.y_space_ = KernelSpace(self.param, 1, self.H * hy * sy)
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
         self.search_ = self.index
         self.scan_prep_: dict[str, Any] | None = None  # the scan's per-sample constants, made on first use
@@ -366,7 +392,7 @@ class FactorDensity:
     def get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
         """Arrays and JSON settings sufficient for :meth:`from_state`."""
         self._require()
-        arrays = {"X": self.X_, "Y": self.Y_, "hx": self.hx_, "hy": self.hy_}
+        arrays = {"X": self.X_, "Y": self.Y_, "hx": self.hx_, "hy": self.hy_, "sx": self.sx_, "sy": self.sy_}
         meta = {"param": self.param, "n_x": self.n_x, "H": self.H, "m_max": int(self.m_max),
                 "index": self.index, "min_bandwidth": self.min_bandwidth, "max_distance": self.max_distance}
         return arrays, meta
@@ -375,7 +401,14 @@ class FactorDensity:
     def from_state(cls, arrays: dict[str, FloatArray], meta: dict[str, Any]) -> FactorDensity:
         f = cls(**meta)
         f._check_settings()
-        return f._set(arrays["X"], arrays["Y"], arrays["hx"], arrays["hy"])
+        size = block_size(f.param)
+        sx = arrays.get("sx", np.ones(f.n_x * size))
+        sy = arrays.get("sy", np.ones(size))
+        for name, v, n in (("sx", sx, f.n_x * size), ("sy", sy, size)):
+            if np.shape(v) != (n,) or not np.all(np.isfinite(v)) or np.any(np.asarray(v) <= 0):
+                raise ValidationError(f"factor state: {name} must be {n} positive finite values")
+        return f._set(arrays["X"], arrays["Y"], arrays["hx"], arrays["hy"],
+                      np.asarray(sx, dtype=np.float64), np.asarray(sy, dtype=np.float64))
 
     def _require(self) -> None:
         if not hasattr(self, "X_"):
@@ -490,6 +523,13 @@ class FactorDensity:
         j = np.take_along_axis(idx, pick, axis=1)
         y = self.Y_[j] + rng.standard_normal((idx.shape[0], n, self.Y_.shape[1])) * self.y_space_.bandwidth
         return normalise_quats(y, self.param)
+
+
+def _per_block(cols: FloatArray, param: str) -> FloatArray:
+    """Per-block values ``(2 n,)`` (position, rotation) of per-column multipliers ``(n size,)``."""
+    size = block_size(param)
+    c = cols.reshape(-1, size)
+    return np.stack([c[:, 0], c[:, 3]], axis=1).ravel()
 
 
 def normalise_quats(v: FloatArray, param: str) -> FloatArray:

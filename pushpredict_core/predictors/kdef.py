@@ -40,6 +40,16 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from pushpredict_core.bandwidths import (
+    MAX_SCALE,
+    MIN_SCALE,
+    SelectionSettings,
+    block_names,
+    scales_to_arrays,
+    select_bandwidths,
+    split_holdout,
+)
+from pushpredict_core.contact import candidate_depths, outline_points, resolve_finger
 from pushpredict_core.de import DESettings, maximise
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -63,6 +73,21 @@ from pushpredict_core.predictors.base import Predictor, register
 from pushpredict_core.transforms import PARAMETERISATIONS
 
 FloatArray = NDArray[np.float64]
+
+#: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
+BANDWIDTH_MODES = ("learned", "rule-of-thumb")
+
+
+def _check_scales(name: str, scales: object) -> None:
+    if not isinstance(scales, dict):
+        raise ValidationError(f"{name}: bandwidth_scales must be a mapping factor -> block -> multiplier")
+    for factor, blocks in scales.items():
+        if not isinstance(blocks, dict):
+            raise ValidationError(f"{name}: bandwidth_scales['{factor}'] must be a mapping block -> multiplier")
+        for block, v in blocks.items():
+            if not (isinstance(v, (int, float)) and MIN_SCALE <= v <= MAX_SCALE):
+                raise ValidationError(
+                    f"{name}: bandwidth_scales['{factor}']['{block}'] must be in [{MIN_SCALE}, {MAX_SCALE}], got {v!r}")
 
 
 class _KernelPredictor(Predictor):
@@ -89,6 +114,13 @@ class _KernelPredictor(Predictor):
         weight: float = 0.6,
         tol: float = 1e-3,
         patience: int = 3,
+        bandwidths: str = "learned",
+        bandwidth_scales: dict[str, dict[str, float]] | None = None,
+        selection_budget: float = 120.0,
+        selection_holdout: float = 0.1,
+        selection_steps: int = 600,
+        contact_constraint: bool = True,
+        contact_tolerance: float = 1e-3,
     ) -> None:
         self.param = param
         self.H = H
@@ -104,6 +136,13 @@ class _KernelPredictor(Predictor):
         self.weight = weight
         self.tol = tol
         self.patience = patience
+        self.bandwidths = bandwidths
+        self.bandwidth_scales = bandwidth_scales
+        self.selection_budget = selection_budget
+        self.selection_holdout = selection_holdout
+        self.selection_steps = selection_steps
+        self.contact_constraint = contact_constraint
+        self.contact_tolerance = contact_tolerance
 
     # ------------------------------------------------------------ settings
     def _check_settings(self) -> None:
@@ -116,6 +155,22 @@ class _KernelPredictor(Predictor):
         if self.index not in INDEX_KINDS:
             raise ValidationError(f"{self.name}: index '{self.index}' not one of {INDEX_KINDS}")
         self.de_settings.check()
+        if self.bandwidths not in BANDWIDTH_MODES:
+            raise ValidationError(f"{self.name}: bandwidths '{self.bandwidths}' not one of {BANDWIDTH_MODES}")
+        if self.bandwidth_scales is not None:
+            _check_scales(self.name, self.bandwidth_scales)
+        self.selection_settings.check()
+        if not isinstance(self.contact_constraint, (bool, np.bool_)):
+            raise ValidationError(
+                f"{self.name}: contact_constraint must be true or false, got {self.contact_constraint!r}")
+        if not (isinstance(self.contact_tolerance, (int, float)) and 1e-6 <= self.contact_tolerance <= 0.1):
+            raise ValidationError(
+                f"{self.name}: contact_tolerance must be in [1e-6, 0.1] m, got {self.contact_tolerance!r}")
+
+    @property
+    def selection_settings(self) -> SelectionSettings:
+        return SelectionSettings(holdout=self.selection_holdout, max_steps=self.selection_steps,
+                                 budget_s=self.selection_budget)
 
     @property
     def de_settings(self) -> DESettings:
@@ -137,6 +192,43 @@ class _KernelPredictor(Predictor):
 
     # ------------------------------------------------------------ learning
     def _fit(self, episodes: list[Episode]) -> None:
+        """Fit the factors; with ``bandwidths="learned"`` choose their bandwidth multipliers first
+        on a held-out share of the pushes (:mod:`pushpredict_core.bandwidths`), then refit on all."""
+        self.selection_: dict[str, Any] | None = None
+        if self.bandwidths == "learned" and self.bandwidth_scales is None and len(episodes) >= 2:
+            fit, hold = split_holdout(episodes, self.selection_holdout, np.random.default_rng([0, len(episodes)]))
+            self._fit_factors(fit)
+            shape = self.shape_
+            same = [e for e in hold if e.shape.to_json() == shape.to_json()] or hold
+            res = select_bandwidths(self.for_shape(same[0].object_id, same[0].shape), same, self.selection_settings)
+            self.selection_ = res.to_dict()
+            self._fit_factors(episodes)
+            self._apply_scales(res.scales)
+            return
+        self._fit_factors(episodes)
+        if self.bandwidth_scales is not None:
+            self._apply_scales(self.bandwidth_scales)
+
+    def _apply_scales(self, scales: dict[str, dict[str, float]]) -> None:
+        n_env = self.env_frames_.p.shape[0]
+        for name, f in zip(self.factor_names_, self.factors_, strict=True):
+            x, y = scales_to_arrays(block_names(name, n_env), scales.get(name, {}))
+            f.with_block_scales(x, y)
+
+    def learned_scales(self) -> dict[str, dict[str, float]]:
+        """The bandwidth multipliers in use, per factor and block (1 = rule of thumb)."""
+        self._require_fit()
+        n_env = self.env_frames_.p.shape[0]
+        out: dict[str, dict[str, float]] = {}
+        for name, f in zip(self.factor_names_, self.factors_, strict=True):
+            xs, ys = f.block_scales()
+            d = {f"{b}.{c}": float(xs[2 * j + i]) for j, b in enumerate(block_names(name, n_env))
+                 for i, c in enumerate(("p", "r"))}
+            d.update({"output.p": float(ys[0]), "output.r": float(ys[1])})
+            out[name] = d
+        return out
+
+    def _fit_factors(self, episodes: list[Episode]) -> None:
         self.env_frames_ = env_frames_for(self.shape_, self.env_frames)
         n_env = self.env_frames_.p.shape[0]
         self.factor_names_ = self._factor_names(n_env)
@@ -173,15 +265,17 @@ class _KernelPredictor(Predictor):
             a, m = f.get_state()
             arrays.update({f"factor{i}.{k}": v for k, v in a.items()})
             metas.append(m)
-        return arrays, {"factors": self.factor_names_, "densities": metas, "n_samples": self.n_samples_}
+        return arrays, {"factors": self.factor_names_, "densities": metas, "n_samples": self.n_samples_,
+                        "selection": getattr(self, "selection_", None)}
 
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
         self.env_frames_ = env_frames_for(self.shape_, arrays["env_frames"])
         self.factor_names_ = list(extra["factors"])
         self.n_samples_ = int(extra["n_samples"])
+        self.selection_ = extra.get("selection")
         self.factors_ = []
         for i, meta in enumerate(extra["densities"]):
-            a = {k: arrays[f"factor{i}.{k}"] for k in ("X", "Y", "hx", "hy")}
+            a = {k: arrays[f"factor{i}.{k}"] for k in ("X", "Y", "hx", "hy", "sx", "sy") if f"factor{i}.{k}" in arrays}
             self.factors_.append(FactorDensity.from_state(a, dict(meta)))
 
     # ------------------------------------------------------------ prediction
@@ -259,14 +353,40 @@ class _KernelPredictor(Predictor):
             init = self._proposals(sub, act, self.population, rng)
             init[:, 0] = self._identity((int(ok.sum()),))
             prepared = [(f, g, idx, f.prepare(idx, lw)) for f, g, idx, lw in sub]
-            res = maximise(lambda c, r: self._log_product(c, r, prepared, act), init, self.de_settings, rng,
-                           project=lambda c: normalise_quats(c, self.param))
+            o_ok, f_ok = Pose(obj.p[ok], obj.q[ok]), finger_next.p[ok]
+
+            def objective(c: FloatArray, r: NDArray[np.int64]) -> FloatArray:
+                val = self._log_product(c, r, prepared, act)
+                if self.contact_constraint:
+                    val = val + self._contact_log(c, Pose(o_ok.p[r], o_ok.q[r]), f_ok[r])
+                return val
+
+            res = maximise(objective, init, self.de_settings, rng, project=lambda c: normalise_quats(c, self.param))
             best[ok] = res.x
         return from_vectors(best, self.param), conf
 
+    def _outline(self) -> FloatArray:
+        key = self.shape_.to_json()
+        cache = getattr(self, "_outline_cache", None)
+        if cache is None or cache[0] != key:
+            cache = (key, outline_points(self.shape_))
+            self._outline_cache = cache
+        return cache[1]
+
+    def _contact_log(self, cand: FloatArray, obj: Pose, finger_next: FloatArray) -> FloatArray:
+        """Contact term of candidates ``(K, n, D)``: ``-(d_finger + d_table)^2 / (2 tol^2)`` ``(K, n)``."""
+        fd, td = candidate_depths(self.shape_, self._outline(), obj, finger_next,
+                                  from_vectors(cand, self.param), self.finger_radius)
+        return -0.5 * ((fd + td) / self.contact_tolerance) ** 2
+
     def step(self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator) -> tuple[Pose, FloatArray]:
+        """Next object poses (eq. 27's mode); with ``contact_constraint`` any penetration of the
+        finger left by the optimiser is resolved by :func:`~pushpredict_core.contact.resolve_finger`."""
         motion, conf = self.predict_motion(finger, finger_next, obj, rng)
-        return compose(obj, motion), conf
+        nxt = compose(obj, motion)
+        if self.contact_constraint:
+            nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
+        return nxt, conf
 
     def sample(
         self, finger: Pose, finger_next: Pose, obj: Pose, n: int, rng: np.random.Generator
@@ -295,6 +415,8 @@ class _KernelPredictor(Predictor):
             mx = np.max(mix, axis=0)
             lq = mx + np.log(np.sum(np.exp(mix - mx), axis=0)) - np.log(act.sum(axis=1))[:, None]
             lw = lp - lq
+            if self.contact_constraint:
+                lw = lw + self._contact_log(prop, Pose(obj.p[ok], obj.q[ok]), finger_next.p[ok])
             lw = np.where(np.isfinite(lw), lw, -np.inf)
             w = np.exp(lw - np.max(lw, axis=1, keepdims=True))
             w = np.where(np.isfinite(w), w, 0.0)
