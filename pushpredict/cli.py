@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "pushpredict.commands.bag",
     "pushpredict.commands.simulate",
     "pushpredict.commands.learn",
+    "pushpredict.commands.diagnose",
     "pushpredict.commands.experiment",
     "pushpredict.commands.ros",
     "pushpredict.commands.tracker",

@@ -23,8 +23,10 @@ import numpy as np
 from pushpredict.bags import read_all
 from pushpredict.evaluation import push_scores, rollout_episodes
 from pushpredict.plugins import load_plugins
+from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.metrics import DEFAULT_POINTS, summarise
 from pushpredict_core.modelfile import episodes_digest, load_model, save_model
 from pushpredict_core.predictors.base import Predictor, available_predictors, make_predictor
@@ -42,6 +44,12 @@ def register(sub: Any) -> None:
     p.add_argument("--H", type=float, help="bandwidth meta-parameter H (> 0)")
     p.add_argument("--m-max", type=int, dest="m_max", help="most relevant samples per query")
     p.add_argument("--finger-radius", type=float, dest="finger_radius", help="finger-tip sphere radius (m)")
+    p.add_argument("--bandwidths", choices=("learned", "rule-of-thumb"),
+                   help="kernel predictors: chosen on held-out pushes (default) or the paper's rule of thumb")
+    p.add_argument("--selection-budget", type=float, dest="selection_budget",
+                   help="kernel predictors: time limit of the bandwidth selection (s, default 120)")
+    p.add_argument("--contact-constraint", choices=("on", "off"), dest="contact_constraint",
+                   help="kernel predictors: penalise and resolve finger/table penetration (default on; off = paper)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="any other setting")
     p.add_argument("--seed", type=int, default=0, help="seed stored in the model for predictions")
     p.add_argument("--data", nargs="+", required=True, metavar="BAG", help="training bags")
@@ -72,10 +80,12 @@ def register(sub: Any) -> None:
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     s: dict[str, Any] = {}
-    for key in ("param", "H", "m_max", "finger_radius"):
+    for key in ("param", "H", "m_max", "finger_radius", "bandwidths", "selection_budget"):
         v = getattr(args, key)
         if v is not None:
             s[key] = v
+    if args.contact_constraint is not None:
+        s["contact_constraint"] = args.contact_constraint == "on"
     for item in args.set:
         if "=" not in item:
             raise ValidationError(f"--set: expected KEY=JSON, got '{item}'")
@@ -95,11 +105,22 @@ def run_train(args: argparse.Namespace) -> int:
     training["bags"] = [str(b) for b in args.data]
     save_model(args.out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
+    if hasattr(model, "learned_scales"):
+        summary["bandwidths"] = {"mode": model.bandwidths, "scales": model.learned_scales(),
+                                 "selection": getattr(model, "selection_", None)}
     if args.json:
         print(json.dumps(summary))
     else:
         print(f"trained {model.name} on {training['episodes']} episodes ({training['steps']} steps) "
               f"of '{model.object_id_}' -> {args.out}")
+        if "bandwidths" in summary:
+            sel = summary["bandwidths"]["selection"]
+            how = (f"chosen on {sel['holdout_pushes']} held-out pushes in {sel['seconds']:.0f} s, "
+                   f"one-step error {sel['objective_start']:.3f} -> {sel['objective_end']:.3f}"
+                   if sel else "as set")
+            print(f"bandwidths ({summary['bandwidths']['mode']}, multipliers of the rule of thumb; {how}):")
+            for factor, sc in summary["bandwidths"]["scales"].items():
+                print(f"  {factor}: " + ", ".join(f"{k} x{v:.3g}" for k, v in sc.items()))
     return 0
 
 
@@ -115,13 +136,15 @@ def _load(args: argparse.Namespace) -> tuple[Predictor, list[Episode], np.random
 def run_predict(args: argparse.Namespace) -> int:
     model, episodes, rng = _load(args)
     preds = rollout_episodes(model, episodes, rng)
+    radius = float(getattr(model, "finger_radius", DEFAULT_FINGER_RADIUS))
     if args.json:
         doc = {
             "model": str(args.model),
             "predictor": model.name,
             "episodes": [
                 {"index": i, "object_id": e.object_id, "stamps": e.stamps.tolist(),
-                 "object_pos": p.tolist(), "object_quat": q.tolist(), "confidence": c.tolist()}
+                 "object_pos": p.tolist(), "object_quat": q.tolist(), "confidence": c.tolist(),
+                 "max_penetration_m": float(penetration_depths(e.shape, e.finger_pos, p, q, radius).max())}
                 for i, (e, (p, q, c)) in enumerate(zip(episodes, preds, strict=True))
             ],
         }
@@ -147,7 +170,10 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 def run_evaluate(args: argparse.Namespace) -> int:
     model, episodes, rng = _load(args)
     result: dict[str, Any] = {"model": str(args.model), "predictor": model.name}
-    result.update(errors_of(episodes, rollout_episodes(model, episodes, rng), args.points, 0))
+    preds = rollout_episodes(model, episodes, rng)
+    result.update(errors_of(episodes, preds, args.points, 0))
+    result["penetration_m"] = rollout_penetration(
+        episodes, preds, float(getattr(model, "finger_radius", DEFAULT_FINGER_RADIUS)))
     baselines = {}
     for name in ("static", "attached"):
         if name == model.name:
@@ -165,6 +191,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(f"{model.name} on {result['episodes']} episodes: E_av_norm {result['E_av_norm']} "
               f"+- {result['E_av_norm_se']}, E_f_norm {result['E_f_norm']}, E_av {result['E_av']} m, "
               f"E_f {result['E_f']} m")
+        pen = result["penetration_m"]
+        print(f"  finger in the predicted object: median of push maxima {1000 * pen['median_of_push_max']:.2f} mm, "
+              f"max {1000 * pen['max']:.2f} mm")
         for name, b in baselines.items():
             print(f"  {name}: E_av_norm {b['E_av_norm']}, E_f_norm {b['E_f_norm']}")
     return 0
