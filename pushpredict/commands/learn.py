@@ -106,7 +106,7 @@ def run_train(args: argparse.Namespace) -> int:
     save_model(args.out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
     if hasattr(model, "learned_scales"):
-        summary["bandwidths"] = {"mode": model.bandwidths, "scales": model.learned_scales(),
+        summary["bandwidths"] = {"mode": getattr(model, "bandwidths", None), "scales": model.learned_scales(),
                                  "selection": getattr(model, "selection_", None)}
     if args.json:
         print(json.dumps(summary))
