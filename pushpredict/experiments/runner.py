@@ -78,13 +78,27 @@ def select_refs(refs: Sequence[tuple[str, Sequence[int]]]) -> list[Episode]:
 
 
 # ---------------------------------------------------------------- predictors
-def variant_settings(v: Variant, prof: Profile, selection: dict[str, Any], seed: int) -> dict[str, Any]:
-    """Settings of a predictor variant: the profile's, then the model-selection result."""
+def variant_settings(
+    v: Variant, prof: Profile, selection: dict[str, Any], seed: int, train_key: str | None = None
+) -> dict[str, Any]:
+    """Settings of a predictor variant: the profile's, then the model-selection result.
+
+    Kernel variants of the paper get the rule-of-thumb bandwidths and no contact term; the
+    LB+C variants the bandwidth multipliers chosen for their kind of training pushes
+    (``selection["<label>@<train_key>"]``), or, where none were chosen, a search inside the fit.
+    """
     s: dict[str, Any] = {}
     if v.param is not None:
         s["param"] = v.param
     if v.name.startswith("KDE"):
         s.update(prof.kde_settings)
+        if v.mode == "paper":
+            s.update(bandwidths="rule-of-thumb", contact_constraint=False)
+        else:
+            s.update(bandwidths="learned", contact_constraint=True, selection_budget=prof.selection_budget)
+            scales = selection.get(f"{v.label}@{train_key}") if train_key else None
+            if scales is not None:
+                s["bandwidth_scales"] = scales
     elif v.name.startswith("LWPR"):
         s.update(prof.lwpr_settings)
     elif v.name == "physics":
@@ -130,7 +144,7 @@ def run_cell(task: dict[str, Any]) -> dict[str, Any]:
     if out.exists():
         return dict(json.loads(out.read_text()))
     t0 = time.perf_counter()
-    v = Variant(task["variant"][0], task["variant"][1])
+    v = Variant.from_key(task["variant"])
     train = select_refs(task["train"])
     try:
         model = _fit_or_reuse(task, v, train)
@@ -160,7 +174,7 @@ def _fit_or_reuse(task: dict[str, Any], v: Variant, train: list[Episode]) -> Any
 
 
 def _cell_head(task: dict[str, Any], n_train: int) -> dict[str, Any]:
-    v = Variant(task["variant"][0], task["variant"][1])
+    v = Variant.from_key(task["variant"])
     result: dict[str, Any] = {k: task[k] for k in ("experiment", "size", "fold", "settings")}
     n_test = sum(len(idx) for _p, idx in task["test"])
     result.update({"predictor": v.name, "param": v.param, "label": v.label, "n_train": n_train, "n_test": n_test})
@@ -224,7 +238,7 @@ def run_group(tasks: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for t, m in zip(tasks, members, strict=True):
         if sorted(i for _p, idx in t["train"] for i in idx) != sorted(set(pool) - set(m)):
             raise ValidationError(f"group {t['group']}: fold {t['fold']} does not train on the other folds")
-    v = Variant(tasks[0]["variant"][0], tasks[0]["variant"][1])
+    v = Variant.from_key(tasks[0]["variant"])
     chunks = [select_refs([(path, m)]) for m in members]
     n_train = [len(pool) - len(m) for m in members]
     train_s = [0.0]
@@ -300,10 +314,10 @@ def plan_cells(
     ) -> None:
         t: dict[str, Any] = {
             "experiment": exp.name,
-            "variant": [v.name, v.param],
+            "variant": v.key(),
             "size": size,
             "fold": fold,
-            "settings": variant_settings(v, prof, selection, seed),
+            "settings": variant_settings(v, prof, selection, seed, exp.train_key),
             "train": train,
             "test": test,
             "seed": seed + 1000 * fold + size,
@@ -463,7 +477,7 @@ def model_selection(
     """
     grids: dict[str, tuple[str, tuple[float, ...]]] = {}
     for v in variants:
-        if v.name.startswith("KDE"):
+        if v.name.startswith("KDE") and v.mode == "paper":
             grids[v.label] = ("H", prof.h_grid)
         elif v.name.startswith("LWPR"):
             grids[v.label] = ("init_D", prof.lwpr_grid)
@@ -482,7 +496,7 @@ def model_selection(
             s[key] = value
             t: dict[str, Any] = {
                 "experiment": "select",
-                "variant": [v.name, v.param],
+                "variant": v.key(),
                 "size": n_train,
                 "fold": 0,
                 "settings": s,
@@ -502,6 +516,48 @@ def model_selection(
         if label not in best or score < best[label][2]:
             best[label] = (key, float(value), score)
     return {**fixed, **{label: {key: value} for label, (key, value, _s) in best.items()}}
+
+
+def learned_bandwidths(
+    variants: Iterable[Variant],
+    exps: Sequence[Experiment],
+    prof: Profile,
+    cache: Path,
+    *,
+    jobs: int,
+    seed: int,
+    progress: bool,
+) -> dict[str, Any]:
+    """Bandwidth multipliers of the LB+C variants, chosen once per kind of training pushes.
+
+    For each ``train_key`` of the experiments (e.g. ``box-forward``) a separate hold-out
+    dataset of ``prof.bandwidth_pushes`` pushes (:func:`~pushpredict.experiments.spec.bandwidth_spec`)
+    is simulated and the variant fitted on it with ``bandwidths="learned"`` (its own held-out
+    share, within ``prof.selection_budget``); every cell of those experiments then uses the
+    chosen multipliers (as the paper fixed its bandwidths once).  Returns
+    ``{"<label>@<key>": scales}``.
+    """
+    from tqdm import tqdm
+
+    from pushpredict.experiments.spec import bandwidth_spec
+
+    learned = [v for v in variants if v.mode == "learned"]
+    keys = sorted({e.train_key for e in exps if e.train_key})
+    jobs_: list[tuple[Variant, str, str]] = []
+    for key in keys:
+        spec = bandwidth_spec(key, prof, seed)
+        path = str(ensure_dataset(spec, cache, jobs=jobs, progress=progress))
+        jobs_ += [(v, key, path) for v in learned]
+    out: dict[str, Any] = {}
+    bar = tqdm(total=len(jobs_), desc="bandwidths", unit="fit", disable=not progress)
+    for v, key, path in jobs_:
+        s = variant_settings(v, prof, {}, seed)
+        model = make(v, s).fit(load(path))
+        out[f"{v.label}@{key}"] = model.learned_scales()
+        out[f"{v.label}@{key}:selection"] = model.selection_
+        bar.update(1)
+    bar.close()
+    return out
 
 
 # ---------------------------------------------------------------- whole run
@@ -548,6 +604,13 @@ def run(
             progress=progress,
         )
         report.write_json(sel_path, selection)
+    if any(v.mode == "learned" for v in all_variants):
+        missing = [e for e in exps if e.train_key and not any(
+            k.endswith(f"@{e.train_key}") for k in selection)]
+        if missing:
+            selection.update(learned_bandwidths(sorted(all_variants, key=lambda v: v.label), missing, prof, cache,
+                                                jobs=jobs, seed=seed, progress=progress))
+            report.write_json(sel_path, selection)
     paths: dict[DataSpec, Path] = {}
     for e in exps:
         for spec in (*e.pool, *e.train, *e.test):

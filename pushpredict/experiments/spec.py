@@ -63,16 +63,36 @@ def _rig_version() -> str:
     return f"{getattr(rig_sim, '__version__', '0')}-{hashlib.sha1(world.encode()).hexdigest()[:10]}"
 
 
+#: suffix of the variants with this project's additions (learned bandwidths, contact constraint)
+LEARNED_SUFFIX = "LB+C"
+VARIANT_MODES = ("paper", "learned")
+
+
 @dataclass(frozen=True)
 class Variant:
-    """A predictor and its parameterisation, named as in the paper's tables (``KDEF-GA quat``)."""
+    """A predictor and its parameterisation, named as in the paper's tables (``KDEF-GA quat``).
+
+    ``mode``: ``paper`` (kernel predictors with the rule-of-thumb bandwidths and no contact
+    term, as in the paper) or ``learned`` (this project's bandwidths chosen on held-out pushes
+    and the contact constraint; labelled ``KDEF-GA quat LB+C``).
+    """
 
     name: str
     param: str | None = None
+    mode: str = "paper"
 
     @property
     def label(self) -> str:
-        return f"{self.name} {self.param}" if self.param else self.name
+        base = f"{self.name} {self.param}" if self.param else self.name
+        return f"{base} {LEARNED_SUFFIX}" if self.mode == "learned" else base
+
+    def key(self) -> list[Any]:
+        """The JSON form kept in cells: ``[name, param]`` (paper) or ``[name, param, "learned"]``."""
+        return [self.name, self.param] if self.mode == "paper" else [self.name, self.param, self.mode]
+
+    @classmethod
+    def from_key(cls, key: list[Any]) -> Variant:
+        return cls(key[0], key[1], key[2] if len(key) > 2 else "paper")
 
     @property
     def family(self) -> str:
@@ -87,6 +107,7 @@ def table_variants() -> list[Variant]:
             out.append(Variant(fam, "euler"))
         else:
             out.extend(Variant(fam, p) for p in PARAMS)
+    out.extend(LEARNED_VARIANTS)
     out.extend(Variant(b) for b in BASELINES)
     return out
 
@@ -94,8 +115,13 @@ def table_variants() -> list[Variant]:
 def generalisation_variants() -> list[Variant]:
     """Gaussian quaternion KDE, Euler LWPR (as the paper uses in Sections X-B, X-C), and baselines."""
     out = [Variant(f, "quat") for f in KDE_FAMILIES] + [Variant(f, "euler") for f in LWPR_FAMILIES]
+    out.extend(LEARNED_VARIANTS)
     out.extend(Variant(b) for b in BASELINES)
     return out
+
+
+#: this project's variants beside the paper's (learned bandwidths + contact constraint)
+LEARNED_VARIANTS = (Variant("KDEF-GA", "quat", "learned"),)
 
 
 @dataclass(frozen=True)
@@ -109,6 +135,8 @@ class Profile:
     lwpr_settings: dict[str, Any] = field(default_factory=dict)
     physics_settings: dict[str, Any] = field(default_factory=dict)
     h_grid: tuple[float, ...] = (0.5,)
+    selection_budget: float = 120.0  # s per bandwidth selection of the LB+C variants
+    bandwidth_pushes: int = 200  # pushes of the hold-out set each LB+C selection learns on
     lwpr_grid: tuple[float, ...] = (0.5,)  # init_D candidates of the LWPR variants
     holdout_pushes: tuple[int, int] = (40, 10)
     sizes_l: dict[str, tuple[int, ...]] = field(default_factory=dict)
@@ -127,6 +155,8 @@ def profile(name: str) -> Profile:
             lwpr_settings={},
             physics_settings={"grid": "smoke"},
             h_grid=(0.5,),
+            selection_budget=5.0,
+            bandwidth_pushes=4,
             holdout_pushes=(3, 2),
             sizes_l={"L1": (2,), "L2": (2,), "L3": (2,)},
             variants_l="table",
@@ -142,6 +172,8 @@ def profile(name: str) -> Profile:
             physics_settings={"grid": "quick", "tune_episodes": 4},
             h_grid=(0.5, 1.0, 2.0),
             lwpr_grid=(0.02, 0.1, 0.5),
+            selection_budget=60.0,
+            bandwidth_pushes=60,
             holdout_pushes=(40, 10),
             sizes_l={"L1": (7, 70), "L2": (4, 40), "L3": (2, 20)},
             variants_l="generalisation",
@@ -166,7 +198,11 @@ def profile(name: str) -> Profile:
 
 @dataclass(frozen=True)
 class Experiment:
-    """One experiment: cross-validated on ``pool`` or trained on ``train`` and tested on ``test``."""
+    """One experiment: cross-validated on ``pool`` or trained on ``train`` and tested on ``test``.
+
+    ``train_key`` names the kind of training pushes (``box-forward``) whose LB+C bandwidths
+    are chosen once before the cells run; ``None``: each cell's fit chooses its own.
+    """
 
     name: str
     title: str
@@ -176,6 +212,14 @@ class Experiment:
     train: tuple[DataSpec, ...] = ()  # fixed training set (generalisation experiments)
     test: tuple[DataSpec, ...] = ()
     real: bool = False
+    train_key: str | None = None
+
+
+def bandwidth_spec(key: str, prof: Profile, seed: int) -> DataSpec:
+    """The hold-out dataset on which the LB+C bandwidths of training pushes ``key`` are chosen."""
+    obj, kind = key.split("-", 1)
+    fold = (60.0, 120.0) if kind == "down" else None
+    return DataSpec(obj, kind, max(2, prof.bandwidth_pushes), seed + 9100 + sum(map(ord, key)), fold)
 
 
 def _n(paper: int, prof: Profile) -> int:
@@ -194,7 +238,8 @@ def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
             DataSpec(objects[name], "forward", _pool_size(s, folds), seed + 100 * (i + 1) + _obj_seed(name))
             for i, s in enumerate(sizes)
         )
-        return Experiment(name, f"forward pushes on a {objects[name]}", lv, sizes=sizes, pool=pool)
+        return Experiment(name, f"forward pushes on a {objects[name]}", lv, sizes=sizes, pool=pool,
+                          train_key=f"{objects[name]}-forward")
     if name == "A":
         return Experiment(
             "A",
@@ -202,6 +247,7 @@ def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
             gv,
             train=(DataSpec("polyflap", "forward", _n(900, prof), seed + 11),),
             test=(DataSpec("polyflap", "backward", _n(100, prof), seed + 12),),
+            train_key="polyflap-forward",
         )
     if name == "S1":
         return Experiment(
@@ -210,6 +256,7 @@ def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
             gv,
             train=(DataSpec("polyflap", "forward", _n(900, prof), seed + 11),),
             test=(DataSpec("box", "forward", _n(200, prof), seed + 21),),
+            train_key="polyflap-forward",
         )
     if name == "S2":
         return Experiment(
@@ -232,6 +279,7 @@ def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
             pool=(
                 DataSpec("polyflap", "down", _pool_size(n, prof.folds), seed + 41, fold_angle_range=(60.0, 120.0)),
             ),  # degrees
+            train_key="polyflap-down",
         )
     if name == "R1":
         kde = tuple(v for v in gv if v.name != "physics")
