@@ -7,7 +7,9 @@ Topics
 ------
 ``/pushpredict/episode``      std_msgs/msg/String, JSON markers ``start`` / ``end``
 ``/pushpredict/finger_pose``  geometry_msgs/msg/PoseStamped, frame ``table``
-``/pushpredict/object_pose``  geometry_msgs/msg/PoseStamped, frame ``table``
+``/pushpredict/object_pose``  geometry_msgs/msg/PoseStamped, frame ``table`` (observed)
+``/pushpredict/object_pose_exact``  geometry_msgs/msg/PoseStamped, frame ``table``
+                              (optional: exact poses of simulated data)
 ``/joint_states``             sensor_msgs/msg/JointState (optional)
 ``/camera/image_raw``         sensor_msgs/msg/Image, rgb8 (optional)
 ``/camera/camera_info``       sensor_msgs/msg/CameraInfo (optional)
@@ -39,6 +41,7 @@ SCHEMA_VERSION = 1
 TOPIC_EPISODE = "/pushpredict/episode"
 TOPIC_FINGER = "/pushpredict/finger_pose"
 TOPIC_OBJECT = "/pushpredict/object_pose"
+TOPIC_OBJECT_EXACT = "/pushpredict/object_pose_exact"
 TOPIC_JOINTS = "/joint_states"
 TOPIC_IMAGE = "/camera/image_raw"
 TOPIC_CAMINFO = "/camera/camera_info"
@@ -49,6 +52,7 @@ _TYPES = {
     TOPIC_EPISODE: "std_msgs/msg/String",
     TOPIC_FINGER: "geometry_msgs/msg/PoseStamped",
     TOPIC_OBJECT: "geometry_msgs/msg/PoseStamped",
+    TOPIC_OBJECT_EXACT: "geometry_msgs/msg/PoseStamped",
     TOPIC_JOINTS: "sensor_msgs/msg/JointState",
     TOPIC_IMAGE: "sensor_msgs/msg/Image",
     TOPIC_CAMINFO: "sensor_msgs/msg/CameraInfo",
@@ -123,7 +127,7 @@ class BagWriter:
         return T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose)
 
     def write_episode(self, ep: Episode) -> float:
-        """Append one episode; returns the time shift applied (s)."""
+        """Append one episode (its exact object poses too, if it has them); returns the time shift applied (s)."""
         shift = 0.0
         if ep.stamps[0] <= self._next_free:
             shift = float(self._next_free - ep.stamps[0] + EPISODE_GAP_S)
@@ -148,6 +152,9 @@ class BagWriter:
             ts = float(t) + shift
             self._write(TOPIC_FINGER, ts, self._pose_msg(ts, ep.finger_pos[k], ep.finger_quat[k]))
             self._write(TOPIC_OBJECT, ts, self._pose_msg(ts, ep.object_pos[k], ep.object_quat[k]))
+            if ep.object_pos_exact is not None and ep.object_quat_exact is not None:
+                msg = self._pose_msg(ts, ep.object_pos_exact[k], ep.object_quat_exact[k])
+                self._write(TOPIC_OBJECT_EXACT, ts, msg)
         t1 = float(ep.stamps[-1]) + shift
         self._write(TOPIC_EPISODE, t1, String(data=json.dumps({"event": "end", "episode": idx, "steps": ep.n_steps})))
         self._next_free = t1
@@ -260,6 +267,7 @@ class _Partial:
     meta: dict[str, Any]
     finger: list[tuple[float, list[float]]] = field(default_factory=list)
     obj: list[tuple[float, list[float]]] = field(default_factory=list)
+    exact: list[tuple[float, list[float]]] = field(default_factory=list)
     ended: bool = False
 
 
@@ -286,7 +294,9 @@ def read_episodes(path: str | Path, *, known_objects: set[str] | None = None, mi
 
     Raises :class:`BagError` for a missing, malformed or truncated bag, a bag
     without the episode topic, or an episode without poses; validation errors
-    of an episode's contents name the episode.
+    of an episode's contents name the episode.  Episodes with samples on
+    ``/pushpredict/object_pose_exact`` get exact object poses (at the episode's
+    stamps); the others (real data, older bags) have none.
     """
     p = Path(path)
     reader = _open_reader(p)
@@ -297,7 +307,8 @@ def read_episodes(path: str | Path, *, known_objects: set[str] | None = None, mi
         topics = {c.topic for c in reader.connections}
         if TOPIC_EPISODE not in topics:
             raise BagError(f"{p}: no '{TOPIC_EPISODE}' topic: not a pushpredict dataset")
-        conns = [c for c in reader.connections if c.topic in (TOPIC_EPISODE, TOPIC_FINGER, TOPIC_OBJECT)]
+        wanted = (TOPIC_EPISODE, TOPIC_FINGER, TOPIC_OBJECT, TOPIC_OBJECT_EXACT)
+        conns = [c for c in reader.connections if c.topic in wanted]
         for conn, _t, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             if conn.topic == TOPIC_EPISODE:
@@ -322,7 +333,8 @@ def read_episodes(path: str | Path, *, known_objects: set[str] | None = None, mi
                 raise BagError(
                     f"{p}: episode {current}: pose in frame '{msg.header.frame_id}', expected '{TABLE_FRAME}'"
                 )
-            (partial[current].finger if conn.topic == TOPIC_FINGER else partial[current].obj).append(row)
+            streams = {TOPIC_FINGER: partial[current].finger, TOPIC_OBJECT: partial[current].obj}
+            streams.get(conn.topic, partial[current].exact).append(row)
     except BagError:
         raise
     except Exception as exc:
@@ -357,6 +369,7 @@ def _assemble(path: Path, idx: int, part: _Partial, known: set[str] | None, min_
             f = f[(f[:, 0] >= lo) & (f[:, 0] <= hi)]
             stamps = f[:, 0]
             op, oq = interpolate_poses(o[:, 0], o[:, 1:4], _unit(o[:, 4:8]), stamps)
+        xp, xq = _exact_at(part, stamps)
         return make_episode(
             stamps,
             f[:, 1:4],
@@ -369,6 +382,8 @@ def _assemble(path: Path, idx: int, part: _Partial, known: set[str] | None, min_
             params=dict(meta.get("params", {})),
             source=str(meta.get("source", "")),
             min_steps=min_steps,
+            object_pos_exact=xp,
+            object_quat_exact=xq,
         )
     except (KeyError, TypeError) as exc:
         raise BagError(f"{path}: episode {idx}: incomplete metadata ({exc})") from exc
@@ -376,6 +391,22 @@ def _assemble(path: Path, idx: int, part: _Partial, known: set[str] | None, min_
         if known is not None and meta.get("object_id") not in known:
             raise
         raise type(exc)(f"{path}: episode {idx}: {exc}") from exc
+
+
+def _exact_at(
+    part: _Partial, stamps: NDArray[np.float64]
+) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+    """The episode's exact object poses (N, 3), (N, 4) at ``stamps`` (N,), or (None, None) without any."""
+    if not part.exact:
+        return None, None
+    x = np.array([[t, *r] for t, r in part.exact], dtype=float)
+    if x.shape[0] == stamps.shape[0] and np.array_equal(x[:, 0], stamps):
+        return x[:, 1:4], _unit(x[:, 4:8])
+    if x.shape[0] < 2 or x[0, 0] > stamps[0] + 1e-9 or x[-1, 0] < stamps[-1] - 1e-9:
+        raise ValidationError(
+            f"exact object poses cover {x[0, 0]:.3f}..{x[-1, 0]:.3f} s, the episode {stamps[0]:.3f}..{stamps[-1]:.3f} s"
+        )
+    return interpolate_poses(x[:, 0], x[:, 1:4], _unit(x[:, 4:8]), stamps)
 
 
 def _unit(q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -417,6 +448,7 @@ def bag_info(path: str | Path) -> dict[str, Any]:
         "episodes": len(eps),
         "objects": objects,
         "kinds": kinds,
+        "exact_poses": sum(e.has_exact for e in eps),
         "steps": {
             "total": int(sum(steps)),
             "min": min(steps, default=0),

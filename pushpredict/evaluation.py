@@ -2,6 +2,14 @@
 
 Shared by the command-line tool (``predict``, ``evaluate``), the experiment
 runner and the ROS trainer, so all of them predict and score the same way.
+
+Ground truth.  A rollout starts from the episode's first *observed* object pose
+(what a real system knows when it asks for a prediction; on simulated data that
+pose carries the tracker's noise) and follows the recorded finger.  It is scored
+against the *exact* object poses when the episode has them (simulated data,
+``Episode.object_pos_exact``), else against the observed ones (real data), as the
+paper scores its simulated experiments against perfect ground truth.
+:func:`ground_truth_of` names what a set of scores used.
 """
 
 from __future__ import annotations
@@ -18,6 +26,39 @@ from pushpredict_core.metrics import DEFAULT_R_MIN, ErrorSummary, PushErrors, pu
 
 FloatArray = NDArray[np.float64]
 Prediction = tuple[FloatArray, FloatArray, FloatArray]
+TRUTHS = ("exact", "observed")
+
+
+def _check_truth(truth: str) -> None:
+    if truth not in TRUTHS:
+        raise ValidationError(f"ground truth: expected one of {', '.join(TRUTHS)}, got {truth!r}")
+
+
+def ground_truth_of(episodes: Sequence[Episode], truth: str = "exact") -> str:
+    """What ``push_scores(episodes, ..., truth=truth)`` scores against.
+
+    ``exact`` if every episode is scored on exact poses, ``observed`` if none is,
+    ``mixed`` otherwise (e.g. simulated and real episodes together).
+    """
+    _check_truth(truth)
+    if truth == "observed":
+        return "observed"
+    n = sum(e.has_exact for e in episodes)
+    if n == len(episodes) and n > 0:
+        return "exact"
+    return "observed" if n == 0 else "mixed"
+
+
+def truth_poses(ep: Episode, truth: str = "exact") -> tuple[FloatArray, FloatArray]:
+    """Object poses ``(pos (T+1, 3), quat (T+1, 4))``, table frame, that a prediction of ``ep`` is scored against.
+
+    ``truth="exact"``: the exact poses if the episode has them, else the observed ones;
+    ``truth="observed"``: always the observed ones.
+    """
+    _check_truth(truth)
+    if truth == "observed":
+        return ep.object_pos, ep.object_quat
+    return ep.truth_pos, ep.truth_quat
 
 
 def rollout_episodes(
@@ -28,6 +69,7 @@ def rollout_episodes(
     Episodes are grouped by object and length and each group is rolled out in one
     vectorised call; an episode of an object the model was not trained on is
     predicted with the model applied to its shape (:meth:`Predictor.for_shape`).
+    Every rollout starts from the episode's first *observed* object pose.
     """
     gen = np.random.default_rng(rng)
     out: list[Prediction | None] = [None] * len(episodes)
@@ -54,14 +96,18 @@ def push_scores(
     n_points: int = 200,
     seed: int = 0,
     r_min: float = DEFAULT_R_MIN,
+    truth: str = "exact",
 ) -> list[PushErrors]:
-    """Per-push errors; each push's object points are sampled from its own shape (seeded by push index)."""
+    """Per-push errors against :func:`truth_poses` (``truth``: ``exact`` or ``observed``);
+    each push's object points are sampled from its own shape (seeded by push index)."""
     if n_points < 1:
         raise ValidationError(f"points: must be positive, got {n_points}")
+    _check_truth(truth)
     per = []
     for k, (ep, pred) in enumerate(zip(episodes, preds, strict=True)):
         pts = ep.shape.sample_points(n_points, rng=np.random.default_rng([seed, k]))
-        e, r = step_errors(ep.object_pos, ep.object_quat, pred[0], pred[1], pts)
+        tp, tq = truth_poses(ep, truth)
+        e, r = step_errors(tp, tq, pred[0], pred[1], pts)
         per.append(push_errors(e, r, r_min=r_min))
     return per
 
@@ -73,6 +119,8 @@ def evaluate(
     rng: np.random.Generator | int | None = None,
     n_points: int = 200,
     seed: int = 0,
+    truth: str = "exact",
 ) -> ErrorSummary:
-    """The paper's measures of ``model`` on ``episodes``."""
-    return summarise(push_scores(episodes, rollout_episodes(model, episodes, rng), n_points=n_points, seed=seed))
+    """The paper's measures of ``model`` on ``episodes`` (scored as :func:`push_scores`)."""
+    preds = rollout_episodes(model, episodes, rng)
+    return summarise(push_scores(episodes, preds, n_points=n_points, seed=seed, truth=truth))

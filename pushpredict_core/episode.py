@@ -4,6 +4,13 @@ An episode holds, for steps ``t = 0..T``, the time stamps, the finger pose
 ``A_t`` and the object pose ``B_t``, both in the table frame ``O`` (positions in
 metres, quaternions ``(x, y, z, w)``), with the object's identity and shape, the
 push kind and parameters, and where the data came from.
+
+``B_t`` is the *observed* object pose (what a tracker reported, noise
+included): learners train on it and predictions start from its first sample.
+Simulated episodes also keep the *exact* pose (``object_pos_exact``,
+``object_quat_exact``); predictions are scored against it when it is there
+(:attr:`Episode.truth_pos`, :attr:`Episode.ground_truth`).  Real data (MIT
+imports, ROS recordings) has observed poses only and is scored against them.
 """
 
 from __future__ import annotations
@@ -40,6 +47,8 @@ class Episode:
     kind : push kind (``forward``, ``backward``, ``down``, ``real``, ``unknown``).
     params : push parameters (JSON-serialisable).
     source : where the data came from (e.g. ``rig_sim``, ``mit-push:<file>``).
+    object_pos_exact, object_quat_exact : (T+1, 3) / (T+1, 4) exact object poses in
+        the table frame (simulated data), or both None (real data: observed poses only).
     """
 
     stamps: FloatArray
@@ -52,6 +61,8 @@ class Episode:
     kind: str = "unknown"
     params: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    object_pos_exact: FloatArray | None = None
+    object_quat_exact: FloatArray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -72,9 +83,35 @@ class Episode:
     def duration(self) -> float:
         return float(self.stamps[-1] - self.stamps[0])
 
+    @property
+    def has_exact(self) -> bool:
+        """Whether the episode carries exact object poses beside the observed ones."""
+        return self.object_pos_exact is not None
+
+    @property
+    def ground_truth(self) -> str:
+        """``exact`` when predictions are scored against exact poses, else ``observed``."""
+        return "exact" if self.has_exact else "observed"
+
+    @property
+    def truth_pos(self) -> FloatArray:
+        """(T+1, 3) object positions to score against: exact if known, else observed (table frame)."""
+        return self.object_pos_exact if self.object_pos_exact is not None else self.object_pos
+
+    @property
+    def truth_quat(self) -> FloatArray:
+        """(T+1, 4) object quaternions to score against: exact if known, else observed (table frame)."""
+        return self.object_quat_exact if self.object_quat_exact is not None else self.object_quat
+
+    def observed_only(self) -> Episode:
+        """A copy without the exact poses (as a real recording would be)."""
+        return replace(self, object_pos_exact=None, object_quat_exact=None)
+
     def with_object(self, pos: FloatArray, quat: FloatArray) -> Episode:
-        """A copy with other object poses (e.g. a prediction), validated."""
-        return check_episode(replace(self, object_pos=pos, object_quat=quat))
+        """A copy with other object poses (e.g. a prediction) and no exact poses, validated."""
+        return check_episode(
+            replace(self, object_pos=pos, object_quat=quat, object_pos_exact=None, object_quat_exact=None)
+        )
 
 
 def check_episode(ep: Episode, *, min_steps: int = MIN_STEPS, known_objects: set[str] | None = None) -> Episode:
@@ -113,6 +150,18 @@ def check_episode(ep: Episode, *, min_steps: int = MIN_STEPS, known_objects: set
         # Renormalise only where needed, so valid data round-trips bit for bit.
         q = np.where(np.abs(norm - 1.0) > 1e-12, q / norm, q)
         arrays[name] = canonical_quat(q)
+    if (ep.object_pos_exact is None) != (ep.object_quat_exact is None):
+        raise ValidationError("episode.object_pos_exact/object_quat_exact: give both or neither")
+    if ep.object_pos_exact is not None and ep.object_quat_exact is not None:
+        a = check_positions(ep.object_pos_exact, "episode.object_pos_exact")
+        if a.shape != (n, 3):
+            raise ValidationError(f"episode.object_pos_exact: length {a.shape[0]} != {n} stamps (shape {a.shape})")
+        arrays["object_pos_exact"] = a
+        q = check_quaternions(ep.object_quat_exact, "episode.object_quat_exact", tol=1e-4)
+        if q.shape != (n, 4):
+            raise ValidationError(f"episode.object_quat_exact: length {q.shape[0]} != {n} stamps (shape {q.shape})")
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        arrays["object_quat_exact"] = canonical_quat(np.where(np.abs(norm - 1.0) > 1e-12, q / norm, q))
     if not isinstance(ep.object_id, str) or not ep.object_id:
         raise ValidationError("episode.object_id: must be a non-empty string")
     if known_objects is not None and ep.object_id not in known_objects:
@@ -137,8 +186,14 @@ def make_episode(
     params: dict[str, Any] | None = None,
     source: str = "",
     min_steps: int = MIN_STEPS,
+    object_pos_exact: ArrayLike | None = None,
+    object_quat_exact: ArrayLike | None = None,
 ) -> Episode:
-    """Build and validate an episode (see :func:`check_episode`)."""
+    """Build and validate an episode (see :func:`check_episode`).
+
+    ``object_pos_exact`` (T+1, 3) and ``object_quat_exact`` (T+1, 4) are the exact
+    object poses of simulated data (table frame), both or neither.
+    """
     ep = Episode(
         stamps=np.asarray(stamps, dtype=np.float64),
         finger_pos=np.asarray(finger_pos, dtype=np.float64),
@@ -150,6 +205,8 @@ def make_episode(
         kind=kind,
         params=dict(params or {}),
         source=source,
+        object_pos_exact=None if object_pos_exact is None else np.asarray(object_pos_exact, dtype=np.float64),
+        object_quat_exact=None if object_quat_exact is None else np.asarray(object_quat_exact, dtype=np.float64),
     )
     return check_episode(ep, min_steps=min_steps)
 
@@ -189,7 +246,8 @@ def resample(ep: Episode, rate_hz: float = DEFAULT_RATE_HZ, *, n_steps: int | No
     """Resample an episode to a fixed rate (default 15 Hz as in the paper), slerping rotations.
 
     The new stamps start at the first stamp; ``n_steps`` (optional) fixes the
-    number of steps, otherwise as many as fit in the recording.
+    number of steps, otherwise as many as fit in the recording.  Exact object
+    poses, if any, are resampled the same way.
     """
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
         raise ValidationError(f"resample: rate must be positive, got {rate_hz}")
@@ -203,8 +261,22 @@ def resample(ep: Episode, rate_hz: float = DEFAULT_RATE_HZ, *, n_steps: int | No
         )
     fp, fq = interpolate_poses(ep.stamps, ep.finger_pos, ep.finger_quat, new_t)
     op, oq = interpolate_poses(ep.stamps, ep.object_pos, ep.object_quat, new_t)
+    xp = xq = None
+    if ep.object_pos_exact is not None and ep.object_quat_exact is not None:
+        xp, xq = interpolate_poses(ep.stamps, ep.object_pos_exact, ep.object_quat_exact, new_t)
     params = dict(ep.params)
     params["rate_hz"] = rate_hz
     return make_episode(
-        new_t, fp, fq, op, oq, object_id=ep.object_id, shape=ep.shape, kind=ep.kind, params=params, source=ep.source
+        new_t,
+        fp,
+        fq,
+        op,
+        oq,
+        object_id=ep.object_id,
+        shape=ep.shape,
+        kind=ep.kind,
+        params=params,
+        source=ep.source,
+        object_pos_exact=xp,
+        object_quat_exact=xq,
     )

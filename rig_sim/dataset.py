@@ -1,7 +1,8 @@
 """Simulated push datasets: many seeded pushes, in parallel, deterministic for any job count.
 
 Push ``i`` of a run with seed ``S`` draws everything (object pose, per-trial
-physics variation, push line, tracker noise, fold angle) from
+physics variation, push line, fold angle, and last the tracker noise of
+:func:`rig_sim.noise.observe`) from
 ``numpy.random.default_rng(SeedSequence(S).spawn(n)[i])`` and runs in a fresh
 scene, so its result does not depend on which worker ran it or on ``jobs``.
 """
@@ -22,6 +23,7 @@ from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.shapes import Polyflap, Shape
 from rig_sim.arm import ArmError
+from rig_sim.noise import observe
 from rig_sim.objects import resting_height
 from rig_sim.protocol import check_kind, initial_yaw, sample_push
 from rig_sim.scene import Recording, Rig
@@ -42,7 +44,8 @@ class PushOptions:
 
 @dataclass
 class PushResult:
-    """One simulated push: the episode, and optional joint states and camera frames."""
+    """One simulated push: the episode (observed and exact object poses), and optional joint
+    states and camera frames."""
 
     episode: Episode
     joints: FloatArray = field(default_factory=lambda: np.zeros((0, 5)))
@@ -165,14 +168,11 @@ def simulate_push(
                 )
             rig.park_arm()
         rec = rig.run_push(push, camera=camera)
-    obj_pos, obj_quat = rec.object_pos.copy(), rec.object_quat.copy()
-    noise = world.noise
-    n = obj_pos.shape[0]
-    dp = rng.standard_normal((n, 3)) * noise.position_std
-    dr = rng.standard_normal((n, 3)) * math.radians(noise.rotation_std_deg)
-    if not opts.ground_truth:
-        obj_pos = obj_pos + dp
-        obj_quat = (Rotation.from_rotvec(dr) * Rotation.from_quat(obj_quat)).as_quat()
+    # The tracker's noise is drawn last, so the noise model changes nothing else of the push.
+    if opts.ground_truth:
+        obj_pos, obj_quat = rec.object_pos.copy(), rec.object_quat.copy()
+    else:
+        obj_pos, obj_quat = observe(rec.stamps, rec.object_pos, rec.object_quat, world.noise, rng)
     params: dict[str, Any] = {
         **push.to_params(),
         "kind": kind,
@@ -180,6 +180,7 @@ def simulate_push(
         "rate_hz": prot.record_hz,
         "still_s": prot.still,
         "ground_truth": opts.ground_truth,
+        "noise_model": "none" if opts.ground_truth else world.noise.model,
         "world": world.source,
         "finger_radius": world.finger.radius,
         "nominal_mass": cfg.nominal_mass,
@@ -197,6 +198,8 @@ def simulate_push(
         kind=kind,
         params=params,
         source="rig_sim",
+        object_pos_exact=rec.object_pos,
+        object_quat_exact=rec.object_quat,
     )
     return PushResult(
         episode=ep,
@@ -293,7 +296,8 @@ def simulate_pushes(
     world : world configuration (default world if None).
     jobs : worker processes.
     arm : drive the finger with the arm (slower) instead of the force-limited sphere.
-    ground_truth : record exact object poses (no tracker noise).
+    ground_truth : observed object poses are the exact ones (no tracker noise).  Either way
+        every episode also keeps the exact poses (``object_pos_exact``, ``object_quat_exact``).
     fold_angle_range : (A, B) degrees: polyflap fold angle uniform per push (experiment S3).
     progress : show a tqdm progress bar.
     """

@@ -23,6 +23,8 @@ import yaml
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.shapes import Box, Cylinder, DoubleCylinder, Polyflap, Shape
+from rig_sim.noise import NoiseConfig as NoiseConfig  # re-exported: the noise model lives in rig_sim.noise
+from rig_sim.noise import noise_from_dict
 
 DEFAULT_WORLD_PATH = Path(__file__).with_name("worlds") / "default.yaml"
 OBJECT_IDS = ("polyflap", "box", "cylinder", "double_cylinder")
@@ -85,14 +87,6 @@ class ObjectConfig:
     physics: ObjectPhysics
     variation: Variation = field(default_factory=Variation)
     yaw_jitter_deg: float = 30.0
-
-
-@dataclass(frozen=True)
-class NoiseConfig:
-    """Tracker noise on recorded object poses: per-axis position std (m) and rotation std (deg)."""
-
-    position_std: float = 0.002
-    rotation_std_deg: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -324,11 +318,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>") -> WorldConfig
         lateral_friction=_num(fi, "lateral_friction", "finger", default=0.5),
         restitution=_num(fi, "restitution", "finger", default=1.0),
     )
-    no = section("noise")
-    noise = NoiseConfig(
-        position_std=_num(no, "position_std", "noise", default=0.002),
-        rotation_std_deg=_num(no, "rotation_std_deg", "noise", default=1.0),
-    )
+    noise = noise_from_dict(section("noise"))
     pr = section("protocol")
     protocol = ProtocolConfig(
         length=_num(pr, "length", "protocol", strict=True, default=0.25),

@@ -28,11 +28,12 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"episodes:  {info['episodes']}")
     print("objects:   " + ", ".join(f"{k} ({v})" for k, v in sorted(info["objects"].items())))
     print("kinds:     " + ", ".join(f"{k} ({v})" for k, v in sorted(info["kinds"].items())))
+    print(f"exact:     {info['exact_poses']} of {info['episodes']} episodes have exact object poses")
     st, rt = info["steps"], info["rate_hz"]
     print(f"steps:     {st['total']} total, {st['min']}..{st['max']} per episode (median {st['median']:g})")
     print(f"rate:      {rt['median']:.2f} Hz (min {rt['min']:.2f}, max {rt['max']:.2f})")
     print(f"duration:  {info['duration_s']:.1f} s in the bag, {info['episode_duration_s']['total']:.1f} s of pushes")
     print("topics:")
     for name, t in sorted(info["topics"].items()):
-        print(f"  {name:28s} {t['type']:34s} {t['messages']}")
+        print(f"  {name:33s} {t['type']:34s} {t['messages']}")
     return 0

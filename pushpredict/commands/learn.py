@@ -8,7 +8,10 @@
 
 ``evaluate`` prints the paper's measures (Section IX-C) of the model's
 open-loop rollouts and, for comparison, of the ``static`` and ``attached``
-baselines on the same episodes.
+baselines on the same episodes.  Rollouts start from the first observed object
+pose; they are scored against the exact object poses of simulated bags (real
+bags: the observed ones; ``--ground-truth observed`` always uses the observed
+ones), and the output names which (``ground_truth``).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_all
-from pushpredict.evaluation import push_scores, rollout_episodes
+from pushpredict.evaluation import TRUTHS, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -66,6 +69,9 @@ def register(sub: Any) -> None:
     p.add_argument("--points", type=int, default=DEFAULT_POINTS, help="points per object for E_t")
     p.add_argument("--allow-other-object", action="store_true",
                    help="evaluate on objects the model was not trained on (shape generalisation)")
+    p.add_argument("--ground-truth", choices=TRUTHS, default="exact", dest="ground_truth",
+                   help="score against the exact object poses where the bag has them (simulated data; "
+                        "default) or always against the observed ones")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_evaluate)
 
@@ -135,9 +141,11 @@ def run_predict(args: argparse.Namespace) -> int:
     return 0
 
 
-def errors_of(episodes: list[Episode], preds: list[Any], n_points: int, seed: int) -> dict[str, Any]:
+def errors_of(
+    episodes: list[Episode], preds: list[Any], n_points: int, seed: int, truth: str = "exact"
+) -> dict[str, Any]:
     """Paper's error summary of predictions against episodes (each push's points from its own shape)."""
-    return summarise(push_scores(episodes, preds, n_points=n_points, seed=seed)).to_dict()
+    return summarise(push_scores(episodes, preds, n_points=n_points, seed=seed, truth=truth)).to_dict()
 
 
 def _clean(d: dict[str, Any]) -> dict[str, Any]:
@@ -146,8 +154,10 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     model, episodes, rng = _load(args)
-    result: dict[str, Any] = {"model": str(args.model), "predictor": model.name}
-    result.update(errors_of(episodes, rollout_episodes(model, episodes, rng), args.points, 0))
+    truth = args.ground_truth
+    result: dict[str, Any] = {"model": str(args.model), "predictor": model.name,
+                              "ground_truth": ground_truth_of(episodes, truth)}
+    result.update(errors_of(episodes, rollout_episodes(model, episodes, rng), args.points, 0, truth))
     baselines = {}
     for name in ("static", "attached"):
         if name == model.name:
@@ -156,15 +166,15 @@ def run_evaluate(args: argparse.Namespace) -> int:
         if name == "attached" and hasattr(model, "finger_radius"):
             settings = {"finger_radius": model.finger_radius}
         base = make_predictor(name, **settings).fit(episodes[:1])
-        baselines[name] = _clean(errors_of(episodes, rollout_episodes(base, episodes, rng), args.points, 0))
+        baselines[name] = _clean(errors_of(episodes, rollout_episodes(base, episodes, rng), args.points, 0, truth))
     result = _clean(result)
     result["baselines"] = baselines
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{model.name} on {result['episodes']} episodes: E_av_norm {result['E_av_norm']} "
-              f"+- {result['E_av_norm_se']}, E_f_norm {result['E_f_norm']}, E_av {result['E_av']} m, "
-              f"E_f {result['E_f']} m")
+        print(f"{model.name} on {result['episodes']} episodes ({result['ground_truth']} ground truth): "
+              f"E_av_norm {result['E_av_norm']} +- {result['E_av_norm_se']}, E_f_norm {result['E_f_norm']}, "
+              f"E_av {result['E_av']} m, E_f {result['E_f']} m")
         for name, b in baselines.items():
             print(f"  {name}: E_av_norm {b['E_av_norm']}, E_f_norm {b['E_f_norm']}")
     return 0

@@ -83,6 +83,7 @@ def aggregate(results: Sequence[Mapping[str, Any]], *, pool_sizes: bool = False)
             "folds": len(cells),
             "failed_cells": sum(1 for c in cells if c.get("error")),
             "errors": sorted({c["error"] for c in cells if c.get("error")}),
+            "ground_truth": ground_truth(cells),
             "fit_s": float(np.mean([c.get("fit_s", 0.0) for c in cells])),
             "predict_s_per_push": float(sum(c.get("predict_s", 0.0) for c in cells) / max(len(pushes), 1)),
         }
@@ -91,6 +92,17 @@ def aggregate(results: Sequence[Mapping[str, Any]], *, pool_sizes: bool = False)
             row[COLUMN[m]], row[COLUMN[m] + "_se"], row[COLUMN[m] + "_n"] = mu, se, n
         rows.append(row)
     return rows
+
+
+def ground_truth(cells: Sequence[Mapping[str, Any]]) -> str:
+    """What the cells' pushes were scored against: ``exact``, ``observed`` or ``mixed``.
+
+    Cells written before exact poses existed carry no field; they were scored on observed poses.
+    """
+    kinds = {str(c.get("ground_truth", "observed")) for c in cells if c.get("per_push")}
+    if not kinds:
+        return "none"
+    return kinds.pop() if len(kinds) == 1 else "mixed"
 
 
 def fmt(mu: float, se: float) -> str:
@@ -155,6 +167,8 @@ def write_all(
         for r in rows:
             csv_rows.append({"experiment": exp.name, **{k: v for k, v in r.items() if k not in ("errors", "sizes")}})
         md.append(f"\n## {exp.name}: {exp.title}\n")
+        truths = sorted({r["ground_truth"] for r in rows} - {"none"})
+        md.append(f"\nGround truth: {', '.join(truths) or 'none'} object poses (models train on observed poses).\n")
         for measure, title in (("E_av_norm", "normalised average error"), ("E_f_norm", "normalised final error")):
             table = (
                 size_table(exp, rows, measure)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_episodes, write_episodes
-from pushpredict.evaluation import push_scores, rollout_episodes
+from pushpredict.evaluation import ground_truth_of, push_scores, rollout_episodes
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, fold_count
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
@@ -111,6 +111,8 @@ def predict_episodes(model: Any, episodes: Sequence[Episode], seed: int) -> list
 def errors_of(
     episodes: Sequence[Episode], preds: Sequence[tuple[np.ndarray, np.ndarray]], seed: int
 ) -> list[dict[str, float]]:
+    """Per-push errors against the exact object poses where the episodes have them (simulated data),
+    else the observed ones; the models train on the observed poses and roll out from the first one."""
     return [asdict(pe) for pe in push_scores(episodes, preds, n_points=N_POINTS, seed=seed)]
 
 
@@ -176,6 +178,7 @@ def evaluate_cell(task: dict[str, Any], model: Any, *, n_train: int, fit_s: floa
         test = select_refs(task["test"])
         preds = predict_episodes(model, test, seed=int(task["seed"]))
         result["per_push"] = errors_of(test, preds, seed=int(task["seed"]))
+        result["ground_truth"] = ground_truth_of(test)
         result["fit_s"] = fit_s
         result["predict_s"] = time.perf_counter() - t1
         if task.get("keep_prediction") and preds:

@@ -20,11 +20,23 @@ finger:
   lateral_friction: 0.5               # finger-object friction = this x object lateral_friction
   restitution: 1.0                    # multiplied with the object's restitution
 
-# Observation noise of the pose tracker, applied to the recorded object poses
-# (independent per frame).  `pushpredict simulate --ground-truth` records exact poses.
+# Observation noise of the pose tracker on the recorded object poses (rig_sim/noise.py,
+# docs/rig.md).  Bags keep the exact poses too (/pushpredict/object_pose_exact);
+# `pushpredict simulate --ground-truth` records the exact poses as the observed ones.
+# model tracker: per axis, a drifting bias (first-order Gauss-Markov, time constant
+# bias_time_constant) plus white noise, fitted to the marker tracker on rig-rendered box
+# pushes (docs/tracker.md: median 0.38 mm / 0.15 deg; about 60 % of the variance in the
+# bias, measured lag-1 autocorrelation 0.68 / 0.62 at 15 Hz).
+# model independent: the earlier default, independent per frame; its keys are
+#   position_std: 0.002  (per axis, m)   rotation_std_deg: 1.0  (per axis, deg)
+# model none: no noise.
 noise:
-  position_std: 0.002                 # per axis, m
-  rotation_std_deg: 1.0               # per axis of a rotation vector
+  model: tracker
+  position_white_std: 0.00016         # per axis, m
+  position_bias_std: 0.00019          # per axis, m (stationary std of the bias)
+  rotation_white_std_deg: 0.06        # per axis of a rotation vector, deg
+  rotation_bias_std_deg: 0.08
+  bias_time_constant: 1.5             # s
 
 # The push protocol of the paper (Section IX-B, Fig. 8).
 protocol:

@@ -394,9 +394,11 @@ def scripted_loss_case(object_id: str, seed: int, *, width: int = 640, height: i
 def tracked_episode(ep: Episode, frames: Sequence[FrameOutcome], *, min_fraction: float = 0.5) -> Episode | None:
     """``ep`` with its object poses replaced by the tracked ones at its stamps (15 Hz).
 
-    Frames without a pose (lost) are filled by interpolation between tracked frames
-    (held constant before the first and after the last); returns None when fewer than
-    ``min_fraction`` of the episode's stamps have a tracked pose.
+    The poses ``ep`` held (the simulator's, rendered with ``ground_truth=True``) become its
+    exact poses, so predictions are scored against them.  Frames without a pose (lost) are
+    filled by interpolation between tracked frames (held constant before the first and
+    after the last); returns None when fewer than ``min_fraction`` of the episode's stamps
+    have a tracked pose.
     """
     stamps = np.asarray(ep.stamps)
     tp: list[float] = []
@@ -415,7 +417,8 @@ def tracked_episode(ep: Episode, frames: Sequence[FrameOutcome], *, min_fraction
     params = {**ep.params, "ground_truth": False, "object_pose_source": "tracker",
               "tracked_fraction": len(tp) / stamps.shape[0]}
     return make_episode(ep.stamps, ep.finger_pos, ep.finger_quat, pos, quat, object_id=ep.object_id,
-                        shape=ep.shape, kind=ep.kind, params=params, source=ep.source)
+                        shape=ep.shape, kind=ep.kind, params=params, source=ep.source,
+                        object_pos_exact=ep.truth_pos, object_quat_exact=ep.truth_quat)
 
 
 def tracked_dataset(object_id: str, pushes: int, seed: int, *, width: int = 640, height: int = 480,

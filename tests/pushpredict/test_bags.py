@@ -8,9 +8,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushpredict.bags import TOPIC_FINGER, BagWriter, bag_info, read_episodes, write_episodes
-from pushpredict_core.episode import Episode, make_episode
-from pushpredict_core.errors import BagError
+from pushpredict.bags import (
+    TOPIC_FINGER,
+    TOPIC_OBJECT_EXACT,
+    BagWriter,
+    bag_info,
+    read_episodes,
+    write_episodes,
+)
+from pushpredict_core.episode import Episode, interpolate_poses, make_episode
+from pushpredict_core.errors import BagError, ValidationError
 from pushpredict_core.shapes import Box, Polyflap
 
 
@@ -127,3 +134,76 @@ def test_pose_in_wrong_frame(tmp_path: Path) -> None:
         w.write_episode(episode(1))
     with pytest.raises(BagError, match="frame 'camera', expected 'table'"):
         read_episodes(out)
+
+
+def with_exact(ep: Episode, seed: int) -> Episode:
+    """``ep`` with exact poses that differ from its observed ones (a few mm, a few degrees)."""
+    rng = np.random.default_rng(seed)
+    n = ep.n_steps + 1
+    rot = Rotation.from_rotvec(rng.normal(scale=0.05, size=(n, 3))) * Rotation.from_quat(ep.object_quat)
+    return make_episode(
+        ep.stamps, ep.finger_pos, ep.finger_quat, ep.object_pos, ep.object_quat,
+        object_id=ep.object_id, shape=ep.shape, kind=ep.kind, params=ep.params, source=ep.source,
+        object_pos_exact=ep.object_pos + rng.normal(scale=0.003, size=(n, 3)), object_quat_exact=rot.as_quat(),
+    )
+
+
+@pytest.mark.parametrize(("name", "storage"), [("d.mcap", "mcap"), ("sq_bag", "sqlite3")])
+def test_round_trip_with_exact_poses(tmp_path: Path, name: str, storage: str) -> None:
+    eps = [with_exact(episode(1), 11), episode(2, obj="polyflap"), with_exact(episode(3, n=5, t0=100.0), 13)]
+    out = tmp_path / name
+    write_episodes(out, eps, storage=storage)
+    back = read_episodes(out)
+    assert [b.ground_truth for b in back] == ["exact", "observed", "exact"]
+    for a, b in zip(eps, back, strict=True):
+        assert_same(a, b)
+        if a.has_exact:
+            np.testing.assert_array_equal(a.object_pos_exact, b.object_pos_exact)
+            np.testing.assert_array_equal(a.object_quat_exact, b.object_quat_exact)
+            assert not np.allclose(b.object_pos_exact, b.object_pos)  # kept apart, not merged
+        else:
+            assert b.object_pos_exact is None and b.object_quat_exact is None
+    info = bag_info(out)
+    assert info["exact_poses"] == 2
+    assert info["topics"][TOPIC_OBJECT_EXACT] == {"type": "geometry_msgs/msg/PoseStamped", "messages": 25}
+
+
+def test_bag_without_exact_topic_reads_as_observed_only(tmp_path: Path) -> None:
+    out = tmp_path / "old.mcap"
+    write_episodes(out, [episode(1), episode(2)])  # no exact poses: the topic is not written at all
+    info = bag_info(out)
+    assert TOPIC_OBJECT_EXACT not in info["topics"] and info["exact_poses"] == 0
+    back = read_episodes(out)
+    assert all(b.object_pos_exact is None and b.ground_truth == "observed" for b in back)
+    # the shipped MIT sample was written before the exact topic existed
+    shipped = Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap"
+    assert TOPIC_OBJECT_EXACT not in bag_info(shipped)["topics"]
+    mit = read_episodes(shipped)
+    assert mit and not any(e.has_exact for e in mit)
+
+
+def _write_partial_exact(out: Path, ep: Episode, take: slice) -> None:
+    """One episode whose exact poses are written at ``ep.stamps[take]`` only (unsynchronised stream)."""
+    keep = {round(float(t) * 1e9) for t in ep.stamps[take]}
+    with BagWriter(out) as w:
+        write = w._write
+
+        def some_exact(topic: str, t: float, msg: object) -> None:
+            if topic != TOPIC_OBJECT_EXACT or round(t * 1e9) in keep:
+                write(topic, t, msg)
+
+        w._write = some_exact  # type: ignore[method-assign]
+        w.write_episode(ep)
+
+
+def test_unsynchronised_exact_poses_are_interpolated_or_rejected(tmp_path: Path) -> None:
+    ep = with_exact(episode(4, n=21), 14)
+    _write_partial_exact(tmp_path / "half.mcap", ep, slice(0, None, 2))  # every other stamp, both ends kept
+    back = read_episodes(tmp_path / "half.mcap")[0]
+    want_p, want_q = interpolate_poses(ep.stamps[::2], ep.object_pos_exact[::2], ep.object_quat_exact[::2], ep.stamps)
+    np.testing.assert_allclose(back.object_pos_exact, want_p, atol=1e-7)  # stamps stored in ns
+    np.testing.assert_allclose(np.abs(np.sum(back.object_quat_exact * want_q, axis=1)), 1.0, atol=1e-7)
+    np.testing.assert_array_equal(back.object_pos_exact[::2], ep.object_pos_exact[::2])
+    _write_partial_exact(tmp_path / "short.mcap", ep, slice(0, 10))  # stops half-way through the push
+    with pytest.raises(ValidationError, match=r"episode 0: exact object poses cover 0\.000\.\.0\.600 s"):
+        read_episodes(tmp_path / "short.mcap")

@@ -87,3 +87,53 @@ def test_resample_errors() -> None:
         resample(build(), rate_hz=0)
     with pytest.raises(ValidationError, match=r"need .* s, episode lasts"):
         resample(build(), rate_hz=15, n_steps=150)
+
+
+def exact_arrays(n: int = 11) -> dict[str, np.ndarray]:
+    """Exact poses that differ from the observed ones of :func:`arrays` (3 mm offset, 2 degrees)."""
+    a = arrays(n)
+    rot = Rotation.from_euler("x", 2.0, degrees=True) * Rotation.from_quat(a["object_quat"])
+    return {"object_pos_exact": a["object_pos"] + [0.003, -0.001, 0.0], "object_quat_exact": rot.as_quat()}
+
+
+def test_exact_poses_are_kept_and_validated() -> None:
+    ep = build(**exact_arrays())
+    assert ep.has_exact and ep.ground_truth == "exact"
+    np.testing.assert_array_equal(ep.truth_pos, exact_arrays()["object_pos_exact"])
+    np.testing.assert_allclose(np.abs(np.sum(ep.truth_quat * exact_arrays()["object_quat_exact"], axis=1)), 1.0)
+    assert not np.allclose(ep.truth_pos, ep.object_pos)
+    plain = build()
+    assert not plain.has_exact and plain.ground_truth == "observed" and plain.truth_pos is plain.object_pos
+    stripped = ep.observed_only()
+    assert stripped.object_pos_exact is None and stripped.object_quat_exact is None
+    np.testing.assert_array_equal(stripped.object_pos, ep.object_pos)
+    # a prediction put in as the object poses is not the exact truth any more
+    assert not ep.with_object(ep.object_pos, ep.object_quat).has_exact
+
+
+@pytest.mark.parametrize(
+    ("over", "match"),
+    [
+        ({"object_quat_exact": None}, "give both or neither"),
+        ({"object_pos_exact": np.zeros((10, 3))}, "object_pos_exact: length 10 != 11"),
+        ({"object_pos_exact": np.full((11, 3), np.inf)}, "object_pos_exact: contains NaN or inf"),
+        ({"object_quat_exact": np.tile([0, 0, 0, 2.0], (11, 1))}, "object_quat_exact: not a unit quaternion"),
+        ({"object_quat_exact": np.tile([0, 0, 0, 1.0], (9, 1))}, "object_quat_exact: length 9 != 11"),
+    ],
+)
+def test_bad_exact_poses_name_the_field(over: dict[str, np.ndarray | None], match: str) -> None:
+    a: dict[str, np.ndarray | None] = dict(exact_arrays())
+    a.update(over)
+    with pytest.raises(ValidationError, match=match):
+        build(**a)
+
+
+def test_resample_carries_exact_poses() -> None:
+    ex = exact_arrays()
+    ep = build(**ex)
+    r = resample(ep, 7.0)
+    assert r.has_exact and r.n_steps == 7
+    want_p, want_q = interpolate_poses(arrays()["stamps"], ex["object_pos_exact"], ex["object_quat_exact"], r.stamps)
+    np.testing.assert_allclose(r.object_pos_exact, want_p, atol=1e-12)
+    np.testing.assert_allclose(r.object_quat_exact, want_q, atol=1e-12)
+    assert not resample(build(), 7.0).has_exact

@@ -9,7 +9,15 @@ from pushpredict.bags import read_episodes, write_episodes
 from pushpredict_core.errors import ValidationError
 from rig_sim.dataset import PushOptions, simulate_push, simulate_pushes
 
-ARRAYS = ("stamps", "finger_pos", "finger_quat", "object_pos", "object_quat")
+ARRAYS = (
+    "stamps",
+    "finger_pos",
+    "finger_quat",
+    "object_pos",
+    "object_quat",
+    "object_pos_exact",
+    "object_quat_exact",
+)
 
 
 @pytest.mark.parametrize(
@@ -42,26 +50,43 @@ def test_episode_protocol_and_no_penetration(world, object_id, kind):
     assert ep.object_pos[0, 2] == pytest.approx(rec.object_pos[0, 2])
 
 
-def test_noise_model_is_applied_unless_ground_truth(world):
-    noisy = simulate_push("box", "forward", 3, world).episode
+def _rotvec_errors(noisy_quat: np.ndarray, exact_quat: np.ndarray) -> np.ndarray:
+    """(N, 3) table-frame rotation vectors of ``noisy * exact^-1`` (rad)."""
+    from scipy.spatial.transform import Rotation
+
+    return (Rotation.from_quat(noisy_quat) * Rotation.from_quat(exact_quat).inv()).as_rotvec()
+
+
+def test_episodes_keep_exact_poses_beside_the_noisy_ones(world):
+    res = simulate_push("box", "forward", 3, world, keep_recording=True)
+    ep, rec = res.episode, res.recording
     truth = simulate_push("box", "forward", 3, world, PushOptions(ground_truth=True)).episode
-    np.testing.assert_array_equal(noisy.finger_pos, truth.finger_pos)
-    err = noisy.object_pos - truth.object_pos
-    assert 0.001 < err.std() < 0.003  # world noise: 2 mm per axis
-    ang = np.degrees(
-        np.linalg.norm(
-            (
-                __import__("scipy.spatial.transform", fromlist=["Rotation"]).Rotation.from_quat(
-                    noisy.object_quat
-                )
-                * __import__("scipy.spatial.transform", fromlist=["Rotation"])
-                .Rotation.from_quat(truth.object_quat)
-                .inv()
-            ).as_rotvec(),
-            axis=1,
-        )
-    )
-    assert 0.8 < np.sqrt(np.mean(ang**2)) / np.sqrt(3) < 1.2  # 1 degree per axis
+    np.testing.assert_array_equal(ep.finger_pos, truth.finger_pos)
+    np.testing.assert_allclose(ep.object_pos_exact, rec.object_pos, atol=0)
+    np.testing.assert_allclose(ep.object_pos_exact, truth.object_pos, atol=0)
+    np.testing.assert_allclose(truth.object_pos_exact, truth.object_pos, atol=0)
+    assert ep.ground_truth == "exact" and ep.params["noise_model"] == "tracker"
+    assert truth.params["noise_model"] == "none"
+    # default (tracker) noise: sub-millimetre, 0.25 mm / 0.1 deg per axis in total
+    err = ep.object_pos - ep.object_pos_exact
+    assert 5e-5 < err.std() < 6e-4 and np.abs(err).max() < 3e-3
+    ang = np.degrees(_rotvec_errors(ep.object_quat, ep.object_quat_exact))
+    assert 0.02 < ang.std() < 0.3
+
+
+def test_independent_noise_model_is_the_old_2mm_1deg(world):
+    from dataclasses import replace
+
+    w = replace(world, noise=replace(world.noise, model="independent"))
+    ep = simulate_push("box", "forward", 3, w).episode
+    err = ep.object_pos - ep.object_pos_exact
+    assert 0.0017 < err.std() < 0.0023  # 453 draws of 2 mm
+    ang = np.degrees(_rotvec_errors(ep.object_quat, ep.object_quat_exact))
+    assert 0.85 < np.sqrt(np.mean(ang**2)) < 1.15  # 1 degree per axis
+    # independent per frame: consecutive errors uncorrelated
+    x = err - err.mean(axis=0)
+    lag1 = float(np.sum(x[1:] * x[:-1]) / np.sum(x * x))
+    assert abs(lag1) < 0.15
 
 
 def test_same_seed_identical_for_any_jobs(world, tmp_path):

@@ -29,12 +29,16 @@ def test_default_world_has_all_objects_and_paper_protocol():
 def test_user_file_is_merged_over_default(tmp_path):
     f = tmp_path / "w.yaml"
     f.write_text(
-        "objects:\n  box:\n    physics: {lateral_friction: 0.2}\nnoise: {position_std: 0.0}\n"
+        "objects:\n  box:\n    physics: {lateral_friction: 0.2}\n"
+        "noise: {model: independent, position_std: 0.0}\n"
     )
     w = load_world(f)
     assert w.object("box").physics.lateral_friction == 0.2
     assert w.object("box").physics.mass == load_world().object("box").physics.mass
-    assert w.noise.position_std == 0.0 and w.source == str(f)
+    assert w.noise.model == "independent" and w.noise.position_std == 0.0 and w.source == str(f)
+    assert w.noise.rotation_std_deg == 1.0  # the old default of the independent model
+    # the default world's tracker settings survive the merge
+    assert w.noise.position_bias_std == load_world().noise.position_bias_std
 
 
 @pytest.mark.parametrize(
