@@ -9,7 +9,11 @@ pose carries the tracker's noise) and follows the recorded finger.  It is scored
 against the *exact* object poses when the episode has them (simulated data,
 ``Episode.object_pos_exact``), else against the observed ones (real data), as the
 paper scores its simulated experiments against perfect ground truth.
-:func:`ground_truth_of` names what a set of scores used.
+:func:`ground_truth_of` names what a set of scores used.  On exact ground truth
+the ``static`` baseline's ``E_t`` is ``R_t`` give or take the initial observation
+error (``|E_t - R_t| <=`` the mean point displacement between the observed and
+exact ``B_0``, under a millimetre with the rig's tracker noise), so it scores about,
+not exactly, 1 on pushes that move the object.
 """
 
 from __future__ import annotations

@@ -62,14 +62,15 @@ def filmstrip(
 
     Parameters
     ----------
-    ep : the recorded push (true poses).
+    ep : the recorded push; its exact object poses are drawn if it has them, else the observed ones.
     predictions : name -> (object positions (T+1, 3), quaternions (T+1, 4)), table frame.
     frames : step indices to show (default: 6 evenly spaced).
     """
     n = ep.n_steps
     idx = list(frames) if frames is not None else [round(x) for x in np.linspace(0, n, 6)]
     proj = view_matrix(azimuth_deg, elevation_deg)
-    all_pts = [_outline(ep, ep.object_pos[idx], ep.object_quat[idx], proj)]
+    true_pos, true_quat = ep.truth_pos, ep.truth_quat
+    all_pts = [_outline(ep, true_pos[idx], true_quat[idx], proj)]
     for pos, quat in predictions.values():
         all_pts.append(_outline(ep, pos[idx], quat[idx], proj))
     stacked = np.concatenate([a.reshape(-1, 2) for a in all_pts] + [(proj @ ep.finger_pos[idx].T).T])
@@ -78,7 +79,7 @@ def filmstrip(
     fig, axes = plt.subplots(1, len(idx), figsize=(2.6 * len(idx), 2.8), squeeze=False)
     for col, t in enumerate(idx):
         ax = axes[0, col]
-        for seg in _outline(ep, ep.object_pos[t : t + 1], ep.object_quat[t : t + 1], proj):
+        for seg in _outline(ep, true_pos[t : t + 1], true_quat[t : t + 1], proj):
             ax.plot(seg[:, 0], seg[:, 1], color="black", lw=1.6, alpha=0.85)
         for k, (name, (pos, quat)) in enumerate(predictions.items()):
             colour = COLOURS[k % len(COLOURS)]

@@ -1,8 +1,9 @@
 """``pushpredict simulate``: generate a push dataset with the PyBullet rig (rig_sim).
 
-Writes the episodes (and optionally joint states and camera frames with
-their CameraInfo) to a rosbag2 file via :mod:`pushpredict.bags`.  The result
-is identical for any ``--jobs``.
+Writes the episodes (observed object poses with the world's tracker noise,
+and the exact ones; optionally joint states and camera frames with their
+CameraInfo) to a rosbag2 file via :mod:`pushpredict.bags`.  The result is
+identical for any ``--jobs``.
 """
 
 from __future__ import annotations
@@ -51,7 +52,10 @@ def register(subparsers: Any) -> None:
         "--with-images", action="store_true", help="render camera frames into the bag (slow)"
     )
     p.add_argument(
-        "--ground-truth", action="store_true", help="record exact object poses (no tracker noise)"
+        "--ground-truth",
+        action="store_true",
+        help="observed object poses without tracker noise (the exact poses are always recorded too, "
+        "on /pushpredict/object_pose_exact)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", type=Path, required=True, help="output bag (.mcap file or bag folder)")
@@ -108,5 +112,6 @@ def run(args: argparse.Namespace) -> int:
                     writer.write_camera_info(float(t) + shift, res.camera_k, w, h)
                     writer.write_image(float(t) + shift, rgb)
             n += 1
-    print(f"wrote {n} episodes to {args.out}")
+    noise = "none" if args.ground_truth else world.noise.model
+    print(f"wrote {n} episodes to {args.out} (observed poses with noise model '{noise}', exact poses beside them)")
     return 0

@@ -52,12 +52,17 @@ def test_every_table_cell_is_finite(smoke_all: Path) -> None:
             assert row["failed_cells"] == 0, (name, v.label, row["errors"])
             for m in ("E_av_norm", "E_f_norm", "E_av", "E_f"):
                 assert math.isfinite(row[m]), (name, v.label, m)
+            # simulated data is scored against its exact poses, the MIT pushes against the observed ones
+            assert row["ground_truth"] == ("observed" if name == "R1" else "exact"), (name, v.label)
             if v.name == "static":
-                assert row["E_av_norm"] <= 1.0 + 1e-9  # static predicts B_0: E_t = R_t, divided by max(R_t, r_min)
+                # static predicts the observed B_0: E_t <= R_t + |observed B_0 - exact B_0| (under 1 mm),
+                # divided by max(R_t, r_min = 1 cm)
+                assert row["E_av_norm"] <= 1.0 + (0.0 if name == "R1" else 0.1)
     for f in ("results.csv", "manifest.json", "selection.json"):
         assert (smoke_all / f).exists()
     assert (smoke_all / "plots" / "L1_E_av_norm.png").exists()
     assert (smoke_all / "filmstrips" / "A.png").exists()
+    assert "Ground truth: exact object poses" in (smoke_all / "tables.md").read_text()
 
 
 def test_resume_skips_finished_cells(smoke_all: Path) -> None:
