@@ -28,6 +28,20 @@ def test_simulate_writes_a_bag(tmp_path, capsys):
     eps = read_episodes(out)
     assert len(eps) == 2 and all(e.n_steps == 150 and e.object_id == "box" for e in eps)
     assert "wrote 2 episodes" in capsys.readouterr().out
+    # observed poses (tracker noise, under 3 mm) and exact poses side by side
+    for e in eps:
+        assert e.ground_truth == "exact" and e.params["noise_model"] == "tracker"
+        d = abs(e.object_pos - e.object_pos_exact)
+        assert 0.0 < d.max() < 0.003
+
+
+def test_bad_noise_world_exits_2_with_one_line(tmp_path, capsys):
+    w = tmp_path / "w.yaml"
+    w.write_text("noise: {position_std: 0.002}\n")  # an old world file, without model: independent
+    rc = main(["simulate", "--object", "box", "--pushes", "1", "--world", str(w), "--out", str(tmp_path / "x.mcap")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "noise.position_std applies to noise.model 'independent' only" in err[0]
+    assert not (tmp_path / "x.mcap").exists()
 
 
 def test_simulate_arm_writes_joint_states(tmp_path):
