@@ -7,6 +7,12 @@ at the end (once both streams have passed the end stamp, or after ``settle_timeo
 resamples them at ``rate`` Hz (15) onto ``t_start + k / rate``, publishes the episode
 (PushEpisode, reliable) on ``/pushpredict/episodes`` and writes it to the dataset folder.
 
+With ``object_pose_exact_topic`` set (the fake rig behind the tracker: the arm driver's
+true object pose), that stream is resampled the same way into the episode's exact object
+poses (``/pushpredict/object_pose_exact`` in the bag), so ``evaluate`` scores against it; a
+push it does not cover is recorded with observed poses only (and a warning).  Empty (the
+default, and on the real rig): observed poses only.
+
 Dataset folder: one small MCAP bag per episode, ``episode_NNNNNN.mcap``, each written under a
 temporary name and renamed when complete (:class:`pushpredict.bags.BagWriter`), so killing the
 node never damages earlier episodes. :func:`read_dataset` reads such a folder (or one bag).
@@ -116,16 +122,19 @@ def cut_episode(
     kind: str,
     params: dict[str, Any],
     source: str,
+    exact: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Episode:
     """Resample the finger and object samples onto ``t0 + k / rate`` within ``[t0, t1]``.
 
-    ``finger``/``obj`` are (stamps ``(N,)``, rows ``(N, 7)`` = xyz + quaternion xyzw) in the
-    table frame. Raises :class:`ValidationError` if a stream does not cover ``[t0, t1]``.
+    ``finger``/``obj`` (and the optional ``exact`` object poses) are (stamps ``(N,)``, rows
+    ``(N, 7)`` = xyz + quaternion xyzw) in the table frame. Raises :class:`ValidationError`
+    if a stream does not cover ``[t0, t1]``.
     """
     n = int(np.floor((t1 - t0) * rate + 1e-6))
     grid = t0 + np.arange(n + 1) / rate
     out = []
-    for name, (ts, rows) in (("finger", finger), ("object", obj)):
+    streams = [("finger", finger), ("object", obj)] + ([("exact object", exact)] if exact is not None else [])
+    for name, (ts, rows) in streams:
         if ts.size < 2 or ts[0] > t0 + 0.5 / rate or ts[-1] < grid[-1] - 0.5 / rate:
             span = f"{ts[0]:.3f}..{ts[-1]:.3f}" if ts.size else "nothing"
             raise ValidationError(
@@ -134,7 +143,8 @@ def cut_episode(
         g = np.clip(grid, ts[0], ts[-1])
         q = rows[:, 3:7] / np.linalg.norm(rows[:, 3:7], axis=1, keepdims=True)
         out.append(interpolate_poses(ts, rows[:, :3], q, g))
-    (fp, fq), (op, oq) = out
+    (fp, fq), (op, oq) = out[:2]
+    xp, xq = out[2] if exact is not None else (None, None)
     return make_episode(
         np.arange(n + 1) / rate,
         fp,
@@ -146,6 +156,8 @@ def cut_episode(
         kind=kind,
         params={**params, "rate_hz": rate, "t_start": t0},
         source=source,
+        object_pos_exact=xp,
+        object_quat_exact=xq,
     )
 
 
@@ -162,6 +174,11 @@ class Recorder(Node):
             "object_pose_topic",
             C.OBJECT_POSE,
             "input topic, object PoseStamped (table): tracker or fake ground truth",
+        )
+        d(
+            "object_pose_exact_topic",
+            "",
+            "optional input topic, the exact object PoseStamped (table) of a simulated rig; empty: none",
         )
         d("event_topic", C.PUSH_EVENT, "input topic, the arm driver's push events")
         d("episode_topic", C.EPISODES, "output topic, PushEpisode")
@@ -191,6 +208,8 @@ class Recorder(Node):
         maxlen = int(float(g("buffer_seconds").value) * 400)
         self._finger = _Stream(maxlen)
         self._object = _Stream(maxlen)
+        exact_topic = str(g("object_pose_exact_topic").value)
+        self._exact = _Stream(maxlen) if exact_topic else None
         self._lock = threading.Lock()
         self._open: dict[str, dict[str, Any]] = {}
         self._pending: list[dict[str, Any]] = []
@@ -210,6 +229,11 @@ class Recorder(Node):
             C.STATE_QOS,
             callback_group=group,
         )
+        if self._exact is not None:
+            exact = self._exact
+            self.create_subscription(
+                PoseStamped, exact_topic, lambda m: self._on_pose(exact, m), C.STATE_QOS, callback_group=group
+            )
         self.create_subscription(
             String, str(g("event_topic").value), self._on_event, C.EVENT_QOS, callback_group=group
         )
@@ -253,7 +277,8 @@ class Recorder(Node):
     def _finish_ready(self) -> None:
         while self._pending:
             job = self._pending[0]
-            ready = min(self._finger.latest(), self._object.latest()) >= job["t_end"]
+            streams = [self._finger, self._object] + ([self._exact] if self._exact is not None else [])
+            ready = min(s.latest() for s in streams) >= job["t_end"]
             if not ready and time.monotonic() < job["deadline"]:
                 return
             self._pending.pop(0)
@@ -280,18 +305,27 @@ class Recorder(Node):
             "episode_index": index,
             "push_id": job["push_id"],
         }
-        ep = cut_episode(
-            self._finger.window(t0, t1),
-            self._object.window(t0, t1),
-            t0,
-            t1,
-            self.rate,
-            object_id=object_id,
-            shape=shape,
-            kind=self.kind,
-            params=params,
-            source=self.source,
-        )
+        def cut(exact: tuple[np.ndarray, np.ndarray] | None) -> Episode:
+            return cut_episode(
+                self._finger.window(t0, t1),
+                self._object.window(t0, t1),
+                t0,
+                t1,
+                self.rate,
+                object_id=object_id,
+                shape=shape,
+                kind=self.kind,
+                params=params,
+                source=self.source,
+                exact=exact,
+            )
+
+        ep = cut(None)  # raises if the observed streams do not cover the push
+        if self._exact is not None:
+            try:
+                ep = cut(self._exact.window(t0, t1))
+            except ValidationError as exc:
+                self.get_logger().warning(f"push {job['push_id']}: recorded without exact poses: {exc}")
         path = episode_path(self.folder, index)
         with BagWriter(path) as w:
             w.write_episode(ep)

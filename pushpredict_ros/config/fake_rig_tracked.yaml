@@ -1,6 +1,7 @@
 # The node suite on the fake (simulated) rig with the object pose coming from the camera:
 # arm_driver renders camera frames -> pose_tracker -> /pushpredict/object_pose -> recorder.
-# The simulator's true object pose goes to /pushpredict/object_pose_truth (for comparison only).
+# The simulator's true object pose goes to /pushpredict/object_pose_truth; the recorder keeps it
+# as the episodes' exact poses (/pushpredict/object_pose_exact in the bags), never as observations.
 # Run: pushpredict launch pushpredict_ros/config/fake_rig_tracked.yaml   (add --dry-run to see commands)
 # ROS_DOMAIN_ID: set `domain_id: N` here, or export ROS_DOMAIN_ID, else a per-run value is used.
 # ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST is always set by the launcher.
@@ -42,6 +43,7 @@ nodes:
     module: pushpredict_ros.recorder
     parameters:
       object_pose_topic: /pushpredict/object_pose
+      object_pose_exact_topic: /pushpredict/object_pose_truth
       source: ros_tracker
     respawn: true
     respawn_delay: 1.0

@@ -371,6 +371,20 @@ def test_cut_episode_resamples_exactly_and_checks_coverage() -> None:
     np.testing.assert_allclose(ep.stamps, grid - 0.5, atol=1e-12)
     np.testing.assert_allclose(ep.finger_pos, line(grid), atol=1e-12)
     assert ep.params["t_start"] == 0.5 and ep.params["rate_hz"] == 15.0
+    assert not ep.has_exact
+    shifted = rows + np.r_[0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # exact poses 2 mm beside the observed
+    with_exact = cut_episode(
+        (ts, rows), (ts, rows), 0.5, 2.5, 15.0, object_id="box", shape=BOX, kind="forward", params={},
+        source="test", exact=(ts[::3], shifted[::3]),
+    )
+    np.testing.assert_allclose(with_exact.object_pos_exact, line(grid) + np.array([0.002, 0.0, 0.0]), atol=1e-12)
+    np.testing.assert_array_equal(with_exact.object_pos, ep.object_pos)
+    with pytest.raises(ValidationError, match=r"exact object poses cover 0\.000\.\.0\.\d+, the push"):
+        short = ts <= 1.0
+        cut_episode(
+            (ts, rows), (ts, rows), 0.5, 2.5, 15.0, object_id="box", shape=BOX, kind="forward", params={},
+            source="test", exact=(ts[short], rows[short]),
+        )
     with pytest.raises(
         ValidationError, match=r"object poses cover 0\.000\.\.0\.\d+, the push 0\.500\.\.2\.500 s"
     ):

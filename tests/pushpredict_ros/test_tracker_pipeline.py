@@ -119,6 +119,8 @@ def test_config_extrinsics_are_the_rig_camera() -> None:
     assert arm["object_pose_topic"] != C.OBJECT_POSE and arm["camera_rate"] > 0
     assert _node(cfg, "pose_tracker")["parameters"]["pose_topic"] == C.OBJECT_POSE
     assert _node(cfg, "recorder")["parameters"]["object_pose_topic"] == C.OBJECT_POSE
+    # the simulator's pose is kept as the episodes' exact poses
+    assert _node(cfg, "recorder")["parameters"]["object_pose_exact_topic"] == arm["object_pose_topic"]
 
 
 def test_tracked_episodes_recorded_and_trainable(
@@ -156,6 +158,10 @@ def test_tracked_episodes_recorded_and_trainable(
     for ep in episodes:
         assert ep.n_steps == 150 and ep.source == "ros_tracker"
         tp, tq = truth.at(ep.params["t_start"] + ep.stamps)
+        # the recorder kept the same true pose (recorded independently here) as exact poses
+        assert ep.ground_truth == "exact"
+        np.testing.assert_allclose(ep.object_pos_exact, tp, atol=1e-6)
+        np.testing.assert_allclose(np.abs(np.sum(ep.object_quat_exact * tq, axis=1)), 1.0, atol=1e-6)
         d = np.linalg.norm(ep.object_pos - tp, axis=1)
         r = np.degrees((Rotation.from_quat(ep.object_quat).inv() * Rotation.from_quat(tq)).magnitude())
         pos_err.append(d)
