@@ -1,8 +1,7 @@
 """Simulated push datasets: many seeded pushes, in parallel, deterministic for any job count.
 
 Push ``i`` of a run with seed ``S`` draws everything (object pose, per-trial
-physics variation, push line, fold angle, and last the tracker noise of
-:func:`rig_sim.noise.observe`) from
+physics variation, push line, tracker noise, fold angle) from
 ``numpy.random.default_rng(SeedSequence(S).spawn(n)[i])`` and runs in a fresh
 scene, so its result does not depend on which worker ran it or on ``jobs``.
 """
@@ -168,7 +167,7 @@ def simulate_push(
                 )
             rig.park_arm()
         rec = rig.run_push(push, camera=camera)
-    # The tracker's noise is drawn last, so the noise model changes nothing else of the push.
+    # The tracker's noise (rig_sim.noise) is drawn last, so the noise model changes nothing else.
     if opts.ground_truth:
         obj_pos, obj_quat = rec.object_pos.copy(), rec.object_quat.copy()
     else:
