@@ -24,9 +24,20 @@ penalised).  The search is coordinate descent in ``log2`` of the multipliers:
 for each block in turn, halve (or else double) it while ``J`` falls, then a
 second sweep with steps of ``sqrt 2``; the optimiser inside the prediction runs
 with the same random numbers for every evaluation, so comparisons are not
-noise.  It stops at the ``budget_s`` time limit (the best multipliers so far are
-kept).  The chosen multipliers are stored in the model file and the model is
-refitted on all its pushes with them.
+noise.
+
+One-step error is not the rollout's error: multipliers that are best one step
+ahead make confident open-loop predictions that go wrong where a push
+bifurcates (a tipped box that falls back when the finger slides off an edge;
+measured on 40 clean box pushes: moving pushes 0.205 -> 0.139 E_av^norm but
+glancing ones 1.53 -> 2.37).  A second stage therefore rolls the held-out
+pushes out open loop (up to ``rollout_pushes`` of them) with the multipliers
+shrunk towards the rule of thumb, ``s^alpha`` for ``alpha`` in
+``ROLLOUT_ALPHAS``, and keeps the ``alpha`` of the lowest held-out E_av^norm.
+
+It stops at the ``budget_s`` time limit (the best multipliers so far are kept;
+the second stage is skipped when no time is left).  The chosen multipliers are
+stored in the model file and the model is refitted on all its pushes with them.
 
 Written by hand: no library selects per-block bandwidths of a conditional
 product-of-kernels density against a one-step prediction error.
@@ -45,6 +56,7 @@ from numpy.typing import NDArray
 from pushpredict_core.diagnostics import one_step_arrays, point_errors
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.metrics import push_errors, step_errors
 
 FloatArray = NDArray[np.float64]
 
@@ -55,6 +67,8 @@ FACTOR_BLOCKS: dict[str, tuple[str, ...]] = {
 }
 MIN_SCALE = 1.0 / 64.0
 MAX_SCALE = 16.0
+#: shrinkage exponents tried by the rollout stage (1 = the one-step choice, 0 would be the rule of thumb)
+ROLLOUT_ALPHAS = (1.0, 0.75, 0.5, 0.25)
 
 
 def block_names(factor: str, n_env: int) -> list[str]:
@@ -86,6 +100,7 @@ class SelectionSettings:
     max_steps: int = 600
     budget_s: float = 120.0
     seed: int = 0
+    rollout_pushes: int = 40
 
     def check(self) -> SelectionSettings:
         if not (isinstance(self.holdout, (int, float)) and 0.0 < self.holdout <= 0.5):
@@ -93,6 +108,9 @@ class SelectionSettings:
         if not (isinstance(self.max_steps, (int, np.integer)) and 10 <= self.max_steps <= 1_000_000):
             raise ValidationError(
                 f"bandwidth selection: max_steps must be an integer in [10, 1e6], got {self.max_steps!r}")
+        if not (isinstance(self.rollout_pushes, (int, np.integer)) and 0 <= self.rollout_pushes <= 100_000):
+            raise ValidationError(
+                f"bandwidth selection: rollout_pushes must be an integer in [0, 1e5], got {self.rollout_pushes!r}")
         if not (isinstance(self.budget_s, (int, float)) and 0.0 < self.budget_s <= 86400.0):
             raise ValidationError(f"bandwidth selection: budget_s must be in (0, 86400] s, got {self.budget_s!r}")
         return self
@@ -114,6 +132,8 @@ class SelectionResult:
     holdout_pushes: int
     holdout_steps: int
     stopped_by_budget: bool
+    alpha: float = 1.0
+    rollout_scores: dict[str, float] = field(default_factory=dict)
     history: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -228,6 +248,25 @@ def select_bandwidths(
                     break
         if out_of_time:
             break
+    one_step = {i: dict(c) for i, c in enumerate(current)}
+    alpha, scores = 1.0, {}
+    pushes = list(holdout)[: settings.rollout_pushes]
+    if pushes and not out_of_time:
+        best_score = np.inf
+        for a in ROLLOUT_ALPHAS:
+            if time.perf_counter() - t0 > settings.budget_s:
+                out_of_time = True
+                break
+            for i in one_step:
+                current[i] = {k: float(v**a) for k, v in one_step[i].items()}
+                apply(i)
+            s = rollout_score(model, pushes, settings.seed)
+            scores[f"{a:g}"] = s
+            if s < best_score - 1e-12:
+                best_score, alpha = s, a
+        for i in one_step:
+            current[i] = {k: float(v**alpha) for k, v in one_step[i].items()}
+            apply(i)
     return SelectionResult(
         scales={model.factor_names_[i]: dict(c) for i, c in enumerate(current)},
         objective_start=start,
@@ -237,5 +276,24 @@ def select_bandwidths(
         holdout_pushes=len(holdout),
         holdout_steps=len(pairs),
         stopped_by_budget=out_of_time,
+        alpha=alpha,
+        rollout_scores=scores,
         history=history,
     )
+
+
+def rollout_score(model: Any, episodes: Sequence[Episode], seed: int) -> float:
+    """Mean per-push E_av^norm of open-loop rollouts of ``episodes`` (one shape), seeded."""
+    groups: dict[int, list[Episode]] = {}
+    for e in episodes:
+        groups.setdefault(e.n_steps, []).append(e)
+    pts = episodes[0].shape.sample_points(50, rng=np.random.default_rng(0))
+    vals: list[float] = []
+    for n, eps in sorted(groups.items()):
+        fp, fq = np.stack([e.finger_pos for e in eps]), np.stack([e.finger_quat for e in eps])
+        op, oq = np.stack([e.object_pos[0] for e in eps]), np.stack([e.object_quat[0] for e in eps])
+        pos, quat, _c = model.rollout(fp, fq, op, oq, rng=np.random.default_rng([seed, 3, n]))
+        e_t, r_t = step_errors(np.stack([e.object_pos for e in eps]), np.stack([e.object_quat for e in eps]),
+                               pos, quat, pts)
+        vals += [push_errors(e_t[k], r_t[k]).e_av_norm for k in range(len(eps))]
+    return float(np.mean(vals))

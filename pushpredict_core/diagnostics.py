@@ -4,7 +4,8 @@ These are the numbers behind ``pushpredict diagnose`` (and the bandwidth
 selection's objective), so that the next person to touch a learner sees what
 it does without writing scripts:
 
-- one-step prediction from *recorded* states (no feedback): the ratio of
+- one-step prediction from *recorded* (observed) states, scored against the next
+  exact pose where the episode has one (simulated data), else the observed one: the ratio of
   predicted to true motion and the error ratio ``sum_i E_i / sum_i R_i`` (``E_i``
   the mean distance of object points between the predicted and recorded next
   pose, ``R_i`` the mean distance the recorded points moved), over the steps
@@ -91,14 +92,18 @@ def _steps_of(episodes: Sequence[Episode], max_steps: int, rng: np.random.Genera
 
 
 def one_step_arrays(
-    episodes: Sequence[Episode], pairs: Sequence[tuple[int, int]]
+    episodes: Sequence[Episode], pairs: Sequence[tuple[int, int]], *, truth: bool = False
 ) -> tuple[Pose, Pose, Pose, Pose]:
-    """Finger ``A_t``, ``A_t+1`` and object ``B_t``, ``B_t+1`` of the listed ``(episode, t)`` steps ``(N, .)``."""
+    """Finger ``A_t``, ``A_t+1`` and object ``B_t``, ``B_t+1`` of the listed ``(episode, t)`` steps ``(N, .)``.
+
+    ``truth``: the object poses are the ones to score against (exact where the episode has them).
+    """
     def take(attr: str, off: int) -> FloatArray:
         return np.stack([getattr(episodes[e], attr)[t + off] for e, t in pairs])
 
+    p, q = ("truth_pos", "truth_quat") if truth else ("object_pos", "object_quat")
     return (Pose(take("finger_pos", 0), take("finger_quat", 0)), Pose(take("finger_pos", 1), take("finger_quat", 1)),
-            Pose(take("object_pos", 0), take("object_quat", 0)), Pose(take("object_pos", 1), take("object_quat", 1)))
+            Pose(take(p, 0), take(q, 0)), Pose(take(p, 1), take(q, 1)))
 
 
 def point_errors(
@@ -131,11 +136,13 @@ def one_step_stats(
         raise ValidationError("diagnose: no episodes")
     shape = episodes[0].shape
     pairs = _steps_of(episodes, max_steps, rng)
-    finger, finger_next, obj, obj_next = one_step_arrays(episodes, pairs)
+    finger, finger_next, obj, _obs_next = one_step_arrays(episodes, pairs)
+    _f, _fn, true_now, obj_next = one_step_arrays(episodes, pairs, truth=True)
     m = model.for_shape(episodes[0].object_id, shape) if hasattr(model, "for_shape") else model
     pred, _conf = m.step(finger, finger_next, obj, rng)
     pts = shape.sample_points(n_points, rng=np.random.default_rng(0))
-    e, r, rh = point_errors(obj_next, pred, obj, pts)
+    e, r, _ = point_errors(obj_next, pred, true_now, pts)
+    rh = point_errors(obj_next, pred, obj, pts)[2]  # how far the prediction moved the observed pose
     mov = r > moving
     neff: dict[str, float] = {}
     relevant: dict[str, float] = {}
@@ -162,8 +169,8 @@ def one_step_stats(
 def displacement(ep: Episode, n_points: int = 50) -> float:
     """How far the recorded push moved the object: mean point distance between its first and last pose (m)."""
     pts = ep.shape.sample_points(n_points, rng=np.random.default_rng(0))
-    a = transform_points(ep.object_pos[0], ep.object_quat[0], pts)
-    b = transform_points(ep.object_pos[-1], ep.object_quat[-1], pts)
+    a = transform_points(ep.truth_pos[0], ep.truth_quat[0], pts)
+    b = transform_points(ep.truth_pos[-1], ep.truth_quat[-1], pts)
     return float(np.linalg.norm(b - a, axis=-1).mean())
 
 
