@@ -32,11 +32,14 @@ bifurcates (a tipped box that falls back when the finger slides off an edge;
 measured on 40 clean box pushes: moving pushes 0.205 -> 0.139 E_av^norm but
 glancing ones 1.53 -> 2.37).  A second stage therefore rolls the held-out
 pushes out open loop (up to ``rollout_pushes`` of them) with the multipliers
-shrunk towards the rule of thumb, ``s^alpha`` for ``alpha`` in
-``ROLLOUT_ALPHAS``, and keeps the ``alpha`` of the lowest held-out E_av^norm.
+shrunk towards the rule of thumb,
+``s^alpha``: ``alpha`` = 1 and 0.5, then 0.25 or 0.75 on the better side (``ROLLOUT_ALPHAS``),
+and keeps the ``alpha`` of the lowest held-out E_av^norm.
 
-It stops at the ``budget_s`` time limit (the best multipliers so far are kept;
-the second stage is skipped when no time is left).  The chosen multipliers are
+The search is bounded by ``max_evaluations`` one-step evaluations (so that its result
+does not depend on the machine's speed) and, as a safety limit, by the time budget
+``budget_s``, of which the one-step stage may use ``STAGE1_SHARE``.
+When a limit is reached the best multipliers so far are kept (and reported).  The chosen multipliers are
 stored in the model file and the model is refitted on all its pushes with them.
 
 Written by hand: no library selects per-block bandwidths of a conditional
@@ -69,6 +72,8 @@ MIN_SCALE = 1.0 / 64.0
 MAX_SCALE = 16.0
 #: shrinkage exponents tried by the rollout stage (1 = the one-step choice, 0 would be the rule of thumb)
 ROLLOUT_ALPHAS = (1.0, 0.75, 0.5, 0.25)
+#: share of the time budget the one-step search may use (the rest is the rollout stage's)
+STAGE1_SHARE = 0.7
 
 
 def block_names(factor: str, n_env: int) -> list[str]:
@@ -97,10 +102,11 @@ class SelectionSettings:
     """
 
     holdout: float = 0.1
-    max_steps: int = 600
+    max_steps: int = 400
     budget_s: float = 120.0
     seed: int = 0
-    rollout_pushes: int = 40
+    rollout_pushes: int = 24
+    max_evaluations: int = 80
 
     def check(self) -> SelectionSettings:
         if not (isinstance(self.holdout, (int, float)) and 0.0 < self.holdout <= 0.5):
@@ -111,6 +117,9 @@ class SelectionSettings:
         if not (isinstance(self.rollout_pushes, (int, np.integer)) and 0 <= self.rollout_pushes <= 100_000):
             raise ValidationError(
                 f"bandwidth selection: rollout_pushes must be an integer in [0, 1e5], got {self.rollout_pushes!r}")
+        if not (isinstance(self.max_evaluations, (int, np.integer)) and 1 <= self.max_evaluations <= 100_000):
+            raise ValidationError(
+                f"bandwidth selection: max_evaluations must be an integer in [1, 1e5], got {self.max_evaluations!r}")
         if not (isinstance(self.budget_s, (int, float)) and 0.0 < self.budget_s <= 86400.0):
             raise ValidationError(f"bandwidth selection: budget_s must be in (0, 86400] s, got {self.budget_s!r}")
         return self
@@ -232,28 +241,33 @@ def select_bandwidths(
         apply(i)
         return False
 
+    stage1_s = STAGE1_SHARE * settings.budget_s  # the rest is kept for the rollout stage
+    stage1_done = True
     for step in (2.0, np.sqrt(2.0)):
         for i, key in keys:
-            if time.perf_counter() - t0 > settings.budget_s:
-                out_of_time = True
+            if time.perf_counter() - t0 > stage1_s or len(history) >= settings.max_evaluations:
+                out_of_time = time.perf_counter() - t0 > stage1_s
+                stage1_done = False
                 break
             moved = False
             for direction in (1.0 / step, step):
-                while time.perf_counter() - t0 <= settings.budget_s:
+                while time.perf_counter() - t0 <= stage1_s and len(history) < settings.max_evaluations:
                     v = current[i][key] * direction
                     if not (MIN_SCALE <= v <= MAX_SCALE) or not try_value(i, key, v):
                         break
                     moved = True
                 if moved:
                     break
-        if out_of_time:
+        if not stage1_done:
             break
     one_step = {i: dict(c) for i, c in enumerate(current)}
     alpha, scores = 1.0, {}
     pushes = list(holdout)[: settings.rollout_pushes]
-    if pushes and not out_of_time:
+    if pushes:
         best_score = np.inf
-        for a in ROLLOUT_ALPHAS:
+        todo = [1.0, 0.5]
+        while todo:
+            a = todo.pop(0)
             if time.perf_counter() - t0 > settings.budget_s:
                 out_of_time = True
                 break
@@ -264,6 +278,8 @@ def select_bandwidths(
             scores[f"{a:g}"] = s
             if s < best_score - 1e-12:
                 best_score, alpha = s, a
+            if a == 0.5:  # bisect once more on the better side
+                todo.append(0.25 if alpha == 0.5 else 0.75)
         for i in one_step:
             current[i] = {k: float(v**alpha) for k, v in one_step[i].items()}
             apply(i)

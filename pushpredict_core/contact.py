@@ -79,6 +79,14 @@ def candidate_depths(
     return fd, td
 
 
+def penetration_gap(shape: Shape, obj: Pose, finger: FloatArray, radius: float) -> FloatArray:
+    """Signed ``r - d`` ``(K,)``: positive = depth of the finger sphere inside the object, negative = gap (m)."""
+    inv = inverse(obj)
+    c = qrot(inv.q, finger) + inv.p
+    _s, _n, d = shape.closest_points(c)
+    return radius - d
+
+
 def resolve_finger(shape: Shape, obj_next: Pose, finger_next: FloatArray, radius: float) -> tuple[Pose, FloatArray]:
     """Move penetrated objects out of the finger by the smallest table-plane translation.
 
@@ -110,3 +118,112 @@ def resolve_finger(shape: Shape, obj_next: Pose, finger_next: FloatArray, radius
         # horizontal part covers |n_h| of the depth per unit of travel
         p[ok] -= u * (depth[ok] / norm[ok])[:, None]
     return Pose(p, obj_next.q.copy()), depth
+
+
+def centre_of_mass(shape: Shape, n: int = 4000) -> FloatArray:
+    """Centroid of the shape's solid ``(3,)`` (object frame; uniform density), from seeded samples."""
+    return np.asarray(shape.sample_points(n, rng=np.random.default_rng(0)), dtype=np.float64).mean(axis=0)
+
+
+def _inside_hull(pts: FloatArray, c: FloatArray, tol: float) -> bool:
+    """Whether ``c`` ``(2,)`` lies within ``tol`` of the convex hull of ``pts`` ``(n, 2)``."""
+    if pts.shape[0] == 1:
+        return bool(np.linalg.norm(c - pts[0]) <= tol)
+    if pts.shape[0] == 2 or np.linalg.matrix_rank(pts - pts[0], tol=1e-6) < 2:
+        # a segment: distance to it
+        a, b = pts[np.argmin(pts @ (pts[-1] - pts[0]))], pts[np.argmax(pts @ (pts[-1] - pts[0]))]
+        ab = b - a
+        s = np.clip(np.dot(c - a, ab) / max(np.dot(ab, ab), 1e-300), 0.0, 1.0)
+        return bool(np.linalg.norm(a + s * ab - c) <= tol)
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(pts)
+    # hull.equations: n . x + d <= 0 inside
+    return bool(np.all(hull.equations[:, :2] @ c + hull.equations[:, 2] <= tol))
+
+
+def settle_unsupported(
+    shape: Shape,
+    outline: FloatArray,
+    com: FloatArray,
+    obj_next: Pose,
+    free: NDArray[np.bool_],
+    max_step: float,
+    support_tol: float = 1e-3,
+) -> tuple[Pose, NDArray[np.bool_]]:
+    """Let objects that rest on an edge or a corner with no finger contact fall towards a rest pose.
+
+    The learned densities have almost no samples of a tipped object that the finger has
+    left (on 440 clean box pushes: 50 of 66,000 steps, all of them falling), so an open-loop
+    rollout that has tipped the box and then lost the finger keeps it balanced on an edge.
+    A body whose centre of mass lies outside the convex hull of its lowest outline points
+    (within ``support_tol`` of the lowest one) cannot stay still: it is rotated about that
+    support (edge or corner) so that its centre of mass goes down, by at most ``max_step``
+    radians, and not beyond the angle at which another outline point reaches the table.
+
+    Parameters
+    ----------
+    outline, com : the shape's outline points ``(P, 3)`` and centre of mass ``(3,)`` (object frame).
+    obj_next : predicted poses ``(K, .)``, table frame.
+    free : ``(K,)`` which objects the finger does not touch (only these are settled).
+    max_step : largest rotation per step (rad).
+
+    Returns
+    -------
+    poses : ``(K, .)``; ``settled`` ``(K,)`` which were rotated.
+    """
+    p, q = obj_next.p.copy(), obj_next.q.copy()
+    settled = np.zeros(p.shape[0], dtype=bool)
+    for k in np.flatnonzero(free):
+        world = p[k] + qrot(np.broadcast_to(q[k], (outline.shape[0], 4)), outline)
+        c = p[k] + qrot(q[k], com)
+        zmin = world[:, 2].min()
+        sup = world[world[:, 2] <= zmin + support_tol]
+        if _inside_hull(sup[:, :2], c[:2], support_tol):
+            continue
+        # pivot: the support point(s) nearest the centre of mass's projection
+        d = np.linalg.norm(sup[:, :2] - c[:2], axis=1)
+        if sup.shape[0] >= 2:
+            order = np.argsort(d)
+            a, b = sup[order[0]], sup[order[1]]
+            axis = b - a
+            axis[2] = 0.0
+            if np.linalg.norm(axis) < 1e-6:
+                axis = np.array([-(c - a)[1], (c - a)[0], 0.0])
+        else:
+            a = sup[0]
+            axis = np.array([-(c - a)[1], (c - a)[0], 0.0])
+        n = np.linalg.norm(axis)
+        if n < 1e-9:
+            continue
+        axis /= n
+        # sign: the rotation that lowers the centre of mass
+        arm = c - a
+        if np.cross(axis, arm)[2] > 0:
+            axis = -axis
+        # the largest angle before another outline point reaches the support plane
+        best = max_step
+        for ang in np.linspace(max_step / 16, max_step, 16):
+            rot = _axis_angle(axis, ang)
+            zz = (world - a) @ rot.T
+            if np.min(zz[:, 2]) < -support_tol:
+                best = ang - max_step / 16
+                break
+        if best <= 0:
+            continue
+        rot = _axis_angle(axis, best)
+        from scipy.spatial.transform import Rotation
+
+        r_new = Rotation.from_matrix(rot) * Rotation.from_quat(q[k])
+        p[k] = a + rot @ (p[k] - a)
+        q[k] = r_new.as_quat()
+        settled[k] = True
+    return Pose(p, q), settled
+
+
+def _axis_angle(axis: FloatArray, angle: float) -> FloatArray:
+    """Rotation matrix ``(3, 3)`` of ``angle`` rad about the unit ``axis``."""
+    x, y, z = axis
+    c, s = np.cos(angle), np.sin(angle)
+    k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + s * k + (1 - c) * (k @ k)

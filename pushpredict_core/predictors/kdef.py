@@ -49,7 +49,14 @@ from pushpredict_core.bandwidths import (
     select_bandwidths,
     split_holdout,
 )
-from pushpredict_core.contact import candidate_depths, outline_points, resolve_finger
+from pushpredict_core.contact import (
+    candidate_depths,
+    centre_of_mass,
+    outline_points,
+    penetration_gap,
+    resolve_finger,
+    settle_unsupported,
+)
 from pushpredict_core.de import DESettings, maximise
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -121,6 +128,8 @@ class _KernelPredictor(Predictor):
         selection_steps: int = 600,
         contact_constraint: bool = True,
         contact_tolerance: float = 1e-3,
+        support_gap: float = 3e-3,
+        fall_rate_deg: float = 6.0,
     ) -> None:
         self.param = param
         self.H = H
@@ -143,6 +152,8 @@ class _KernelPredictor(Predictor):
         self.selection_steps = selection_steps
         self.contact_constraint = contact_constraint
         self.contact_tolerance = contact_tolerance
+        self.support_gap = support_gap
+        self.fall_rate_deg = fall_rate_deg
 
     # ------------------------------------------------------------ settings
     def _check_settings(self) -> None:
@@ -166,6 +177,11 @@ class _KernelPredictor(Predictor):
         if not (isinstance(self.contact_tolerance, (int, float)) and 1e-6 <= self.contact_tolerance <= 0.1):
             raise ValidationError(
                 f"{self.name}: contact_tolerance must be in [1e-6, 0.1] m, got {self.contact_tolerance!r}")
+
+        if not (isinstance(self.support_gap, (int, float)) and 0.0 < self.support_gap <= 0.1):
+            raise ValidationError(f"{self.name}: support_gap must be in (0, 0.1] m, got {self.support_gap!r}")
+        if not (isinstance(self.fall_rate_deg, (int, float)) and 0.0 <= self.fall_rate_deg <= 90.0):
+            raise ValidationError(f"{self.name}: fall_rate_deg must be in [0, 90], got {self.fall_rate_deg!r}")
 
     @property
     def selection_settings(self) -> SelectionSettings:
@@ -365,13 +381,17 @@ class _KernelPredictor(Predictor):
             best[ok] = res.x
         return from_vectors(best, self.param), conf
 
-    def _outline(self) -> FloatArray:
+    def _geometry(self) -> tuple[FloatArray, FloatArray]:
+        """Outline points ``(P, 3)`` and centre of mass ``(3,)`` of the current shape (cached)."""
         key = self.shape_.to_json()
-        cache = getattr(self, "_outline_cache", None)
+        cache = getattr(self, "_geometry_cache", None)
         if cache is None or cache[0] != key:
-            cache = (key, outline_points(self.shape_))
-            self._outline_cache = cache
-        return cache[1]
+            cache = (key, outline_points(self.shape_), centre_of_mass(self.shape_))
+            self._geometry_cache = cache
+        return cache[1], cache[2]
+
+    def _outline(self) -> FloatArray:
+        return self._geometry()[0]
 
     def _contact_log(self, cand: FloatArray, obj: Pose, finger_next: FloatArray) -> FloatArray:
         """Contact term of candidates ``(K, n, D)``: ``-(d_finger + d_table)^2 / (2 tol^2)`` ``(K, n)``."""
@@ -386,6 +406,11 @@ class _KernelPredictor(Predictor):
         nxt = compose(obj, motion)
         if self.contact_constraint:
             nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
+            if self.fall_rate_deg > 0:
+                outline, com = self._geometry()
+                gap = -penetration_gap(self.shape_, nxt, finger_next.p, self.finger_radius)
+                nxt, _settled = settle_unsupported(self.shape_, outline, com, nxt, gap > self.support_gap,
+                                                   np.radians(self.fall_rate_deg))
         return nxt, conf
 
     def sample(
