@@ -142,6 +142,47 @@ def _inside_hull(pts: FloatArray, c: FloatArray, tol: float) -> bool:
     return bool(np.all(hull.equations[:, :2] @ c + hull.equations[:, 2] <= tol))
 
 
+def unsupported(world: FloatArray, com: FloatArray, tol: float) -> NDArray[np.bool_]:
+    """Which bodies cannot rest as they are: the centre of mass outside the support.
+
+    Parameters
+    ----------
+    world : ``(K, P, 3)`` outline points in the table frame; ``com`` ``(K, 3)`` centres of mass.
+    tol : support points lie within ``tol`` of the lowest point; the centre of mass may lie
+        ``tol`` outside their convex hull.
+
+    The test is vectorised: the centre of mass is inside the convex hull of the support
+    points when, seen from it, no angular gap between consecutive points exceeds pi;
+    within ``tol`` of the nearest support point or of the segment between the two extreme
+    ones (a body on an edge, a cylinder on its side) counts as inside too.
+    """
+    z = world[..., 2]
+    sup = z <= z.min(axis=1, keepdims=True) + tol
+    v = world[..., :2] - com[:, None, :2]
+    ang = np.where(sup, np.arctan2(v[..., 1], v[..., 0]), np.inf)
+    ang = np.sort(ang, axis=1)
+    n = sup.sum(axis=1)
+    rows = np.arange(ang.shape[0])
+    first = ang[:, 0]
+    last = ang[rows, n - 1]
+    gaps = np.diff(np.where(np.isfinite(ang), ang, np.nan), axis=1)
+    max_gap = np.fmax(np.nanmax(np.where(np.isnan(gaps), -np.inf, gaps), axis=1, initial=-np.inf),
+                      2 * np.pi - (last - first))
+    inside = (n >= 3) & (max_gap < np.pi - 1e-9)
+    # near the support: the nearest point, or the segment between the two farthest-apart points
+    d_point = np.min(np.where(sup, np.linalg.norm(v, axis=-1), np.inf), axis=1)
+    pts = world[..., :2]
+    big = np.where(sup[..., None], pts, np.nan)
+    lo = np.nanargmin(np.where(sup, pts[..., 0] + 1e-3 * pts[..., 1], np.inf), axis=1)
+    hi = np.nanargmax(np.where(sup, pts[..., 0] + 1e-3 * pts[..., 1], -np.inf), axis=1)
+    a, b = big[rows, lo], big[rows, hi]
+    ab = b - a
+    s = np.clip(np.sum((com[:, :2] - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
+    d_seg = np.linalg.norm(a + s[:, None] * ab - com[:, :2], axis=1)
+    near = (d_point <= tol) | (d_seg <= tol)
+    return ~(inside | near)
+
+
 def settle_unsupported(
     shape: Shape,
     outline: FloatArray,
@@ -174,7 +215,13 @@ def settle_unsupported(
     """
     p, q = obj_next.p.copy(), obj_next.q.copy()
     settled = np.zeros(p.shape[0], dtype=bool)
-    for k in np.flatnonzero(free):
+    cand = np.flatnonzero(free)
+    if cand.size == 0:
+        return Pose(p, q), settled
+    world_all = p[cand, None, :] + qrot(q[cand, None, :], np.broadcast_to(outline, (cand.size, *outline.shape)))
+    com_all = p[cand] + qrot(q[cand], np.broadcast_to(com, (cand.size, 3)))
+    cand = cand[unsupported(world_all, com_all, support_tol)]
+    for k in cand:
         world = p[k] + qrot(np.broadcast_to(q[k], (outline.shape[0], 4)), outline)
         c = p[k] + qrot(q[k], com)
         zmin = world[:, 2].min()

@@ -70,6 +70,7 @@ from pushpredict_core.features import (
     factor_frame,
     factor_inputs,
     from_vectors,
+    inverse,
     samples_by_shape,
     step_inputs,
     to_vectors,
@@ -81,6 +82,9 @@ from pushpredict_core.transforms import PARAMETERISATIONS
 
 FloatArray = NDArray[np.float64]
 
+#: fall rate of an unsupported object (deg per step) where the training data show too few falls
+DEFAULT_FALL_RATE_DEG = 6.0
+MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
 
@@ -129,7 +133,7 @@ class _KernelPredictor(Predictor):
         contact_constraint: bool = True,
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
-        fall_rate_deg: float = 6.0,
+        fall_rate_deg: float | None = None,
     ) -> None:
         self.param = param
         self.H = H
@@ -180,8 +184,10 @@ class _KernelPredictor(Predictor):
 
         if not (isinstance(self.support_gap, (int, float)) and 0.0 < self.support_gap <= 0.1):
             raise ValidationError(f"{self.name}: support_gap must be in (0, 0.1] m, got {self.support_gap!r}")
-        if not (isinstance(self.fall_rate_deg, (int, float)) and 0.0 <= self.fall_rate_deg <= 90.0):
-            raise ValidationError(f"{self.name}: fall_rate_deg must be in [0, 90], got {self.fall_rate_deg!r}")
+        if self.fall_rate_deg is not None and not (
+                isinstance(self.fall_rate_deg, (int, float)) and 0.0 <= self.fall_rate_deg <= 90.0):
+            raise ValidationError(
+                f"{self.name}: fall_rate_deg must be in [0, 90] or null (learned), got {self.fall_rate_deg!r}")
 
     @property
     def selection_settings(self) -> SelectionSettings:
@@ -211,6 +217,7 @@ class _KernelPredictor(Predictor):
         """Fit the factors; with ``bandwidths="learned"`` choose their bandwidth multipliers first
         on a held-out share of the pushes (:mod:`pushpredict_core.bandwidths`), then refit on all."""
         self.selection_: dict[str, Any] | None = None
+        self._learn_fall_rate(episodes)
         if self.bandwidths == "learned" and self.bandwidth_scales is None and len(episodes) >= 2:
             fit, hold = split_holdout(episodes, self.selection_holdout, np.random.default_rng([0, len(episodes)]))
             self._fit_factors(fit)
@@ -282,13 +289,19 @@ class _KernelPredictor(Predictor):
             arrays.update({f"factor{i}.{k}": v for k, v in a.items()})
             metas.append(m)
         return arrays, {"factors": self.factor_names_, "densities": metas, "n_samples": self.n_samples_,
-                        "selection": getattr(self, "selection_", None)}
+                        "selection": getattr(self, "selection_", None),
+                        "fall_rate_deg": self._fall_rate(), "fall_samples": getattr(self, "fall_samples_", 0)}
 
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
         self.env_frames_ = env_frames_for(self.shape_, arrays["env_frames"])
         self.factor_names_ = list(extra["factors"])
         self.n_samples_ = int(extra["n_samples"])
         self.selection_ = extra.get("selection")
+        rate = extra.get("fall_rate_deg", DEFAULT_FALL_RATE_DEG)
+        if not (isinstance(rate, (int, float)) and 0.0 <= rate <= 90.0):
+            raise ValidationError(f"{self.name}: fall_rate_deg in the model file must be in [0, 90], got {rate!r}")
+        self.fall_rate_ = float(rate)
+        self.fall_samples_ = int(extra.get("fall_samples", 0))
         self.factors_ = []
         for i, meta in enumerate(extra["densities"]):
             a = {k: arrays[f"factor{i}.{k}"] for k in ("X", "Y", "hx", "hy", "sx", "sy") if f"factor{i}.{k}" in arrays}
@@ -390,6 +403,33 @@ class _KernelPredictor(Predictor):
             self._geometry_cache = cache
         return cache[1], cache[2]
 
+    def _fall_rate(self) -> float:
+        """Degrees per step an unsupported object falls: the setting, else learned in :meth:`_fit`."""
+        if self.fall_rate_deg is not None:
+            return float(self.fall_rate_deg)
+        return float(getattr(self, "fall_rate_", DEFAULT_FALL_RATE_DEG))
+
+    def _learn_fall_rate(self, episodes: list[Episode]) -> None:
+        """The median rotation per step of training states that rest on an edge or corner with the
+        finger more than ``support_gap`` away (:func:`~pushpredict_core.contact.settle_unsupported`'s
+        test); :data:`DEFAULT_FALL_RATE_DEG` where fewer than ``MIN_FALL_SAMPLES`` such steps exist."""
+        self.fall_rate_ = DEFAULT_FALL_RATE_DEG
+        self.fall_samples_ = 0
+        if not self.contact_constraint:
+            return
+        rates: list[FloatArray] = []
+        for shape, _frames, inputs, motion in samples_by_shape(episodes, self.env_frames, self.finger_radius):
+            obj = inverse(inputs.table_in_object)
+            free = inputs.gap > self.support_gap
+            _p, unstable = settle_unsupported(shape, outline_points(shape), centre_of_mass(shape),
+                                              Pose(obj.p, obj.q), free, np.radians(1.0))
+            rot = 2.0 * np.degrees(np.arccos(np.clip(np.abs(motion.q[unstable, 3]), 0.0, 1.0)))
+            rates.append(rot)
+        r = np.concatenate(rates) if rates else np.zeros(0)
+        self.fall_samples_ = int(r.size)
+        if r.size >= MIN_FALL_SAMPLES:
+            self.fall_rate_ = float(np.clip(np.median(r), 0.0, 90.0))
+
     def _outline(self) -> FloatArray:
         return self._geometry()[0]
 
@@ -406,11 +446,14 @@ class _KernelPredictor(Predictor):
         nxt = compose(obj, motion)
         if self.contact_constraint:
             nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
-            if self.fall_rate_deg > 0:
+            rate = self._fall_rate()
+            if rate > 0:
                 outline, com = self._geometry()
                 gap = -penetration_gap(self.shape_, nxt, finger_next.p, self.finger_radius)
-                nxt, _settled = settle_unsupported(self.shape_, outline, com, nxt, gap > self.support_gap,
-                                                   np.radians(self.fall_rate_deg))
+                nxt, settled = settle_unsupported(self.shape_, outline, com, nxt, gap > self.support_gap,
+                                                  np.radians(rate))
+                if np.any(settled):  # a fall must not end inside the finger either
+                    nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
         return nxt, conf
 
     def sample(

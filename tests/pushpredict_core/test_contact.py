@@ -104,3 +104,78 @@ def test_contact_settings_are_checked() -> None:
         make_predictor("KDEF-GA", contact_tolerance=0.0).fit(train)
     with pytest.raises(ValidationError, match="contact_constraint must be true or false"):
         make_predictor("KDEF-GA", contact_constraint="yes").fit(train)
+
+
+def _tilted_box(angle_deg: float, about_far_edge: bool = True):
+    """A box tipped by ``angle`` about its +x bottom edge (resting on that edge), table frame."""
+    from scipy.spatial.transform import Rotation
+    rot = Rotation.from_euler("y", angle_deg, degrees=True)  # +y rotation lifts the -x side
+    edge = np.array([0.05, 0.0, -0.075])  # the +x bottom edge in the object frame
+    p = np.array([0.0, 0.0, 0.0]) - rot.apply(edge)  # put that edge on z = 0 at x = 0
+    return Pose(p[None], rot.as_quat()[None])
+
+
+def test_unsupported_is_true_for_a_box_on_an_edge_and_false_at_rest() -> None:
+    from pushpredict_core.contact import centre_of_mass, unsupported
+    outline, com = outline_points(BOX), centre_of_mass(BOX)
+    assert np.linalg.norm(com) < 2e-3  # the centroid of a centred box
+    for angle, want in ((0.0, False), (10.0, True), (30.0, True), (80.0, True), (90.0, False)):
+        pose = _tilted_box(angle)
+        from scipy.spatial.transform import Rotation
+        world = pose.p[:, None, :] + Rotation.from_quat(pose.q[0]).apply(outline)[None]
+        c = pose.p + Rotation.from_quat(pose.q[0]).apply(com)
+        assert unsupported(world, c, 1e-3)[0] == want, angle
+
+
+def test_an_unsupported_box_falls_back_onto_its_face_and_stays() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from pushpredict_core.contact import centre_of_mass, settle_unsupported
+    outline, com = outline_points(BOX), centre_of_mass(BOX)
+    pose = _tilted_box(20.0)  # the centre of mass is over the table side: it falls back (below 33.7 deg)
+    step = np.radians(6.0)
+    angles = []
+    for _ in range(6):
+        pose, settled = settle_unsupported(BOX, outline, com, pose, np.array([True]), step)
+        tilt = np.degrees(Rotation.from_quat(pose.q[0]).magnitude())
+        angles.append(tilt)
+    # 20 -> 14 -> 8 -> 2 -> 0 (lands, not beyond) -> stays at rest
+    np.testing.assert_allclose(angles[:3], [14.0, 8.0, 2.0], atol=0.05)
+    assert angles[3] < 0.5 and angles[4] == pytest.approx(angles[3]) and not settled[0]
+    # it rotated about the edge on the table: that edge did not move, the box rests on its face again
+    world = pose.p[0] + Rotation.from_quat(pose.q[0]).apply(outline)
+    assert world[:, 2].min() == pytest.approx(0.0, abs=2e-3)
+    assert np.sort(world[:, 2])[3] == pytest.approx(0.0, abs=2e-3)  # four corners down
+    # beyond the tipping angle (atan(10/15) = 33.7 deg) the box topples forward instead
+    fwd, _ = settle_unsupported(BOX, outline, com, _tilted_box(40.0), np.array([True]), step)
+    assert np.degrees(Rotation.from_quat(fwd.q[0]).magnitude()) == pytest.approx(46.0, abs=0.05)
+    # a touched object is left to the learned model
+    same, s2 = settle_unsupported(BOX, outline, com, _tilted_box(20.0), np.array([False]), step)
+    assert not s2[0]
+
+
+def test_a_cylinder_on_its_side_is_supported() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from pushpredict_core.contact import centre_of_mass, unsupported
+    from pushpredict_core.shapes import Cylinder
+    cyl = Cylinder(radius=0.04, length=0.15)  # axis along its local x
+    outline, com = outline_points(cyl), centre_of_mass(cyl)
+    for yaw in (0.0, 0.7):
+        r = Rotation.from_euler("z", yaw)
+        p = np.array([0.1, 0.2, 0.04])
+        world = p + r.apply(outline)
+        c = p + r.apply(com)
+        assert not unsupported(world[None], c[None], 1e-3)[0]
+
+
+def test_fall_rate_is_learned_from_falls_in_the_data_or_defaults() -> None:
+    from pushpredict_core.predictors.kdef import DEFAULT_FALL_RATE_DEG
+    train = sliding_episodes(6, 3, 10)  # the sliding block never tips: no falls to learn from
+    m = make_predictor("KDEF-GA", bandwidths="rule-of-thumb").fit(train)
+    assert m.fall_samples_ == 0 and m._fall_rate() == DEFAULT_FALL_RATE_DEG
+    m2 = make_predictor("KDEF-GA", bandwidths="rule-of-thumb", fall_rate_deg=2.5).fit(train)
+    assert m2._fall_rate() == 2.5
+    from pushpredict_core.errors import ValidationError
+    with pytest.raises(ValidationError, match="fall_rate_deg"):
+        make_predictor("KDEF-GA", fall_rate_deg=400.0).fit(train)
