@@ -150,7 +150,7 @@ def test_an_unsupported_box_falls_back_onto_its_face_and_stays() -> None:
     fwd, _ = settle_unsupported(BOX, outline, com, _tilted_box(40.0), np.array([True]), step)
     assert np.degrees(Rotation.from_quat(fwd.q[0]).magnitude()) == pytest.approx(46.0, abs=0.05)
     # a touched object is left to the learned model
-    same, s2 = settle_unsupported(BOX, outline, com, _tilted_box(20.0), np.array([False]), step)
+    _same, s2 = settle_unsupported(BOX, outline, com, _tilted_box(20.0), np.array([False]), step)
     assert not s2[0]
 
 
