@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pushpredict.outputs import is_bag_folder
 from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, PushPredictError, ValidationError
 from pushpredict_core.shapes import shape_from_dict
@@ -93,6 +94,8 @@ class BagWriter:
             raise BagError(f"{self.path}: already exists")
         if not self.path.parent.exists():
             raise BagError(f"{self.path.parent}: output folder does not exist")
+        if self.path.is_dir() and (self.path.suffix == ".mcap" or not is_bag_folder(self.path)):
+            raise BagError(f"{self.path}: an existing folder that is not a bag; not replacing it")
         self._single = self.path.suffix == ".mcap" and storage == "mcap"
         self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
         self._bagdir = self._tmpdir / (self.path.stem if self._single else self.path.name)

@@ -14,6 +14,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from pushpredict.outputs import Terminated
 from pushpredict_core.errors import PushPredictError
 
 # Subcommand modules, in the order they appear in --help.  A module that fails
@@ -69,9 +70,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    except Terminated:
+        print(f"pushpredict {args.command}: terminated (SIGTERM); unfinished output removed", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"pushpredict {args.command}: interrupted", file=sys.stderr)
         return 130
+    except (OSError, MemoryError) as exc:
+        # Environment faults (unwritable folder, disk full, out of memory): one line, exit 2.
+        print(f"pushpredict {args.command}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -37,6 +37,9 @@ from scipy.spatial.transform import Rotation
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.transforms import Transform
 
+#: Largest object dimension (m) a shape may have (and largest mesh vertex distance from its origin).
+MAX_DIMENSION = 5.0
+
 FloatArray = NDArray[np.float64]
 
 
@@ -417,6 +420,8 @@ class Mesh(Shape):
             raise ValidationError(f"mesh '{self.name}': face index out of range")
         if not np.all(np.isfinite(v)):
             raise ValidationError(f"mesh '{self.name}': vertices contain NaN or inf")
+        if np.any(np.abs(v) > MAX_DIMENSION):
+            raise ValidationError(f"mesh '{self.name}': vertices beyond {MAX_DIMENSION} m of the origin")
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -527,8 +532,8 @@ class Mesh(Shape):
 # ---------------------------------------------------------------- helpers
 def _check_positive(name: str, values: tuple[float, ...]) -> None:
     for v in values:
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise ValidationError(f"{name}: must be positive and finite, got {values}")
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= MAX_DIMENSION):
+            raise ValidationError(f"{name}: must be in (0, {MAX_DIMENSION}] m, got {values}")
 
 
 def closest_point_on_triangles(points: FloatArray, tri: FloatArray) -> FloatArray:

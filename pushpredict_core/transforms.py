@@ -38,6 +38,9 @@ from pushpredict_core.errors import FrameError, ValidationError
 FloatArray = NDArray[np.float64]
 
 _UNIT_TOL = 1e-6
+#: Largest absolute coordinate (m) of a position: poses beyond it are not of a table-top rig
+#: (they come from corrupt data or a unit error) and would overflow the distance computations.
+MAX_COORDINATE = 1000.0
 
 
 def check_quaternions(quat: ArrayLike, name: str = "quaternion", *, tol: float = _UNIT_TOL) -> FloatArray:
@@ -67,6 +70,10 @@ def check_positions(pos: ArrayLike, name: str = "position") -> FloatArray:
         raise ValidationError(f"{name}: expected shape (..., 3), got {p.shape}")
     if not np.all(np.isfinite(p)):
         raise ValidationError(f"{name}: contains NaN or inf")
+    if p.size and float(np.max(np.abs(p))) > MAX_COORDINATE:
+        raise ValidationError(
+            f"{name}: coordinate {float(np.max(np.abs(p))):.3g} m beyond +-{MAX_COORDINATE:g} m"
+        )
     return p
 
 

@@ -187,15 +187,10 @@ def load_config(path: str | os.PathLike[str]) -> LaunchConfig:
     ValidationError
         If the file is missing, is not YAML, or does not validate.
     """
+    from rig_sim.world import read_yaml_file  # size, binary and alias-bomb checks
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValidationError(f"launch config {str(p)!r} cannot be read: {exc}") from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValidationError(f"launch config {str(p)!r} is not valid YAML: {exc}") from exc
+    raw = read_yaml_file(p, what="launch config")
     return parse_config(raw, source=f"launch config {str(p)!r}")
 
 

@@ -180,20 +180,162 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+#: Largest world (or launch) file read, in bytes, and most YAML aliases (``*name``) it may use:
+#: a "billion laughs" file (aliases of aliases) is refused before it is expanded.
+MAX_YAML_BYTES = 1_000_000
+MAX_YAML_ALIASES = 100
+MAX_YAML_NODES = 100_000
+
+
+def read_yaml_file(path: Path, what: str = "world file") -> Any:
+    """Parse a small YAML text file safely (size and alias limits, text only, safe loader)."""
     try:
-        text = path.read_text()
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise ValidationError(f"{what} {path}: {size} bytes, larger than {MAX_YAML_BYTES}")
+        raw = path.read_bytes()
     except OSError as exc:
-        raise ValidationError(f"world file {path}: cannot read ({exc.strerror or exc})") from exc
+        raise ValidationError(f"{what} {path}: cannot read ({exc.strerror or exc})") from exc
+    if b"\0" in raw:
+        raise ValidationError(f"{what} {path}: a binary file, not YAML text")
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValidationError(f"{what} {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+    return parse_yaml(text, f"{what} {path}")
+
+
+def _expanded_size(node: yaml.Node, memo: dict[int, int]) -> int:
+    """Nodes of ``node`` with every alias expanded (shared nodes counted once per use)."""
+    key = id(node)
+    if key not in memo:
+        memo[key] = 1  # a recursive alias counts once instead of looping
+        if isinstance(node, yaml.SequenceNode):
+            memo[key] = 1 + sum(_expanded_size(n, memo) for n in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            memo[key] = 1 + sum(_expanded_size(k, memo) + _expanded_size(v, memo) for k, v in node.value)
+    return memo[key]
+
+
+def parse_yaml(text: str, what: str) -> Any:
+    """``yaml.safe_load`` of ``text``, refusing alias bombs before they are expanded.
+
+    At most :data:`MAX_YAML_ALIASES` aliases, and at most :data:`MAX_YAML_NODES` values once
+    the aliases are expanded (a "billion laughs" file has few aliases but expands to 10^9).
+    """
+    try:
+        aliases = 0
+        for token in yaml.scan(text, Loader=yaml.SafeLoader):
+            if isinstance(token, yaml.AliasToken):
+                aliases += 1
+                if aliases > MAX_YAML_ALIASES:
+                    raise ValidationError(
+                        f"{what}: more than {MAX_YAML_ALIASES} YAML aliases (refused: an alias bomb?)"
+                    )
+        if aliases:
+            node = yaml.compose(text, Loader=yaml.SafeLoader)
+            n = _expanded_size(node, {}) if node is not None else 0
+            if n > MAX_YAML_NODES:
+                raise ValidationError(
+                    f"{what}: its aliases expand to {n} values, more than {MAX_YAML_NODES} "
+                    "(refused: an alias bomb?)"
+                )
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ValidationError(f"world file {path}: not valid YAML ({exc})") from exc
+        raise ValidationError(f"{what}: not valid YAML ({' '.join(str(exc).split())})") from exc
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    data = read_yaml_file(path)
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ValidationError(f"world file {path}: expected a mapping at the top level")
     return data
+
+
+def _fields(cls: type) -> set[str]:
+    return set(cls.__dataclass_fields__)
+
+
+#: The keys each part of a world file may hold (anything else is a typo and is refused).
+_TOP_KEYS = {"physics", "table", "finger", "noise", "protocol", "arm", "camera", "objects"}
+_OBJECT_KEYS = {"shape", "nominal_mass", "physics", "variation", "yaw_jitter_deg"}
+_SHAPE_KEYS = {
+    "box": {"kind", "size"},
+    "cylinder": {"kind", "radius", "length"},
+    "double_cylinder": {"kind", "radius", "length"},
+    "polyflap": {"kind", "side", "thickness", "fold_angle_deg"},
+}
+
+
+def _check_keys(d: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = sorted(str(k) for k in d if k not in allowed)
+    if unknown:
+        raise ValidationError(
+            f"world: unknown key(s) {unknown} in {where} (allowed: {sorted(allowed)})"
+        )
+
+
+#: Upper bounds of world values (inclusive), by ``section.key``; ``objects.*`` for every object.
+#: Values beyond them are not of a table-top rig and would stall or overflow the simulation.
+LIMITS: dict[str, float] = {
+    "physics.time_step": 0.1,
+    "physics.solver_iterations": 10_000,
+    "physics.deterministic_overlapping_pairs": 1,
+    "physics.gravity": 100.0,
+    "physics.settle_max_steps": 1_000_000,
+    "finger.radius": 0.2,
+    "finger.mass": 100.0,
+    "finger.max_force": 10_000.0,
+    "finger.lateral_friction": 10.0,
+    "finger.restitution": 1.0,
+    "protocol.length": 2.0,
+    "protocol.length_spread": 2.0,
+    "protocol.duration": 600.0,
+    "protocol.still": 300.0,
+    "protocol.record_hz": 1000.0,
+    "protocol.object_xy_jitter": 1.0,
+    "protocol.approach_min": 1.0,
+    "protocol.approach_max": 1.0,
+    "protocol.min_contact_height": 1.0,
+    "protocol.down_clearance": 1.0,
+    "arm.motor_force": 10_000.0,
+    "arm.position_gain": 10.0,
+    "arm.ik_every": 1000,
+    "camera.width": 4096,
+    "camera.height": 4096,
+    "camera.fps": 1000.0,
+    "camera.fov_deg": 179.0,
+    "camera.near": 100.0,
+    "camera.far": 1000.0,
+    "table.lateral_friction": 10.0,
+    "objects.*.nominal_mass": 100.0,
+    "objects.*.yaw_jitter_deg": 180.0,
+    "objects.*.physics.mass": 100.0,
+    "objects.*.physics.lateral_friction": 10.0,
+    "objects.*.physics.spinning_friction": 10.0,
+    "objects.*.physics.rolling_friction": 10.0,
+    "objects.*.variation.friction_rel": 1.0,
+    "objects.*.variation.mass_rel": 1.0,
+    "objects.*.variation.com_std": 0.1,
+    "objects.*.shape.radius": 1.0,
+    "objects.*.shape.length": 2.0,
+    "objects.*.shape.side": 1.0,
+    "objects.*.shape.thickness": 0.5,
+    "objects.*.shape.fold_angle_deg": 170.0,
+}
+#: Largest absolute coordinate of a vector value (positions, offsets, sizes), m.
+MAX_VECTOR = 10.0
+MAX_OBJECTS = 100
+
+
+def _limit(where: str, key: str) -> float | None:
+    name = f"{where}.{key}"
+    if name.startswith("objects."):
+        parts = name.split(".")
+        name = ".".join(["objects", "*", *parts[2:]])
+    return LIMITS.get(name)
 
 
 def _num(
@@ -215,6 +357,9 @@ def _num(
     if lo is not None and (v < lo or (strict and v == lo)):
         rel = ">" if strict else ">="
         raise ValidationError(f"world: {where}.{key} must be {rel} {lo}, got {v}")
+    hi = _limit(where, key)
+    if hi is not None and v > hi:
+        raise ValidationError(f"world: {where}.{key} must be <= {hi:g}, got {v}")
     return float(v)
 
 
@@ -228,6 +373,8 @@ def _vec(
     for x in v:
         if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
             raise ValidationError(f"world: {where}.{key} must hold finite numbers, got {v!r}")
+        if abs(x) > MAX_VECTOR:
+            raise ValidationError(f"world: {where}.{key} values must be within +-{MAX_VECTOR:g}, got {v!r}")
         out.append(float(x))
     return tuple(out)
 
@@ -237,6 +384,8 @@ def _shape(object_id: str, d: dict[str, Any]) -> Shape:
     if not isinstance(d, dict):
         raise ValidationError(f"world: {where} must be a mapping")
     kind = d.get("kind", object_id)
+    if kind in _SHAPE_KEYS:
+        _check_keys(d, _SHAPE_KEYS[kind], where)
     if kind == "box":
         return Box(size=_vec(d, "size", where, 3, (0.10, 0.10, 0.15)))  # type: ignore[arg-type]
     if kind == "cylinder":
@@ -264,10 +413,12 @@ def _object(object_id: str, d: dict[str, Any]) -> ObjectConfig:
     where = f"objects.{object_id}"
     if not isinstance(d, dict):
         raise ValidationError(f"world: {where} must be a mapping")
+    _check_keys(d, _OBJECT_KEYS, where)
     ph = d.get("physics", {})
     if not isinstance(ph, dict):
         raise ValidationError(f"world: {where}.physics must be a mapping")
     pw = f"{where}.physics"
+    _check_keys(ph, _fields(ObjectPhysics), pw)
     nominal = _num(d, "nominal_mass", where, strict=True)
     physics = ObjectPhysics(
         mass=_num(ph, "mass", pw, strict=True, default=nominal),
@@ -283,6 +434,7 @@ def _object(object_id: str, d: dict[str, Any]) -> ObjectConfig:
     if not isinstance(va, dict):
         raise ValidationError(f"world: {where}.variation must be a mapping")
     vw = f"{where}.variation"
+    _check_keys(va, _fields(Variation), vw)
     variation = Variation(
         friction_rel=_num(va, "friction_rel", vw, default=0.0),
         mass_rel=_num(va, "mass_rel", vw, default=0.0),
@@ -300,10 +452,23 @@ def _object(object_id: str, d: dict[str, Any]) -> ObjectConfig:
 def world_from_dict(data: dict[str, Any], source: str = "<dict>") -> WorldConfig:
     """Validate a world mapping (already merged over the default) and build a :class:`WorldConfig`."""
 
+    _check_keys(data, _TOP_KEYS, "the world file's top level")
+    sections = {
+        "physics": _fields(PhysicsConfig),
+        "finger": _fields(FingerConfig),
+        "noise": _fields(NoiseConfig),
+        "protocol": _fields(ProtocolConfig),
+        "arm": _fields(ArmConfig),
+        "camera": _fields(CameraConfig),
+        "table": {"lateral_friction"},
+    }
+
     def section(name: str) -> dict[str, Any]:
         s = data.get(name, {})
         if not isinstance(s, dict):
             raise ValidationError(f"world: '{name}' must be a mapping")
+        if name in sections:
+            _check_keys(s, sections[name], name)
         return s
 
     ph = section("physics")
@@ -375,6 +540,8 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>") -> WorldConfig
     objs = section("objects")
     if not objs:
         raise ValidationError("world: 'objects' is empty")
+    if len(objs) > MAX_OBJECTS:
+        raise ValidationError(f"world: {len(objs)} objects, at most {MAX_OBJECTS}")
     objects = {str(k): _object(str(k), v) for k, v in objs.items()}
     table = section("table")
     return WorldConfig(

@@ -7,7 +7,33 @@ import json
 from pathlib import Path
 from typing import Any
 
+from pushpredict.outputs import check_folder_output, sigterm_as_interrupt
 from pushpredict_core.errors import ValidationError
+
+MAX_JOBS = 256
+#: Seconds to wait for the Dask scheduler's port to accept a connection.
+SCHEDULER_CONNECT_TIMEOUT = 5.0
+
+
+def check_scheduler(address: str) -> None:
+    """``tcp://host:port`` whose port accepts a connection now (else one line, exit 2)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    try:
+        u = urlsplit(address)
+        host, port = u.hostname, u.port
+    except ValueError as exc:
+        raise ValidationError(f"--scheduler: '{address}' is not tcp://host:port ({exc})") from exc
+    if u.scheme not in ("tcp", "tls") or not host or port is None:
+        raise ValidationError(f"--scheduler: '{address}' is not tcp://host:port")
+    try:
+        with socket.create_connection((host, port), timeout=SCHEDULER_CONNECT_TIMEOUT):
+            pass
+    except OSError as exc:
+        raise ValidationError(
+            f"--scheduler: cannot connect to {host}:{port} ({exc.strerror or exc})"
+        ) from exc
 
 
 def register(sub: Any) -> None:
@@ -21,7 +47,11 @@ def register(sub: Any) -> None:
     p.add_argument("--profile", default="quick", choices=("smoke", "quick", "full"))
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
-    p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (tcp://host:port)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        help="address of a Dask distributed scheduler (tcp://host:port; must be reachable at start)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
@@ -37,20 +67,31 @@ def run(args: argparse.Namespace) -> int:
     from pushpredict.experiments.runner import run as run_experiments
     from pushpredict.experiments.spec import profile
 
-    if args.jobs < 1:
-        raise ValidationError(f"--jobs must be at least 1, got {args.jobs}")
+    if not 1 <= args.jobs <= MAX_JOBS:
+        raise ValidationError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
     names = check_names(args.names)
-    summary = run_experiments(
-        names,
-        profile(args.profile),
-        Path(args.out),
-        jobs=args.jobs,
-        scheduler=args.scheduler,
-        seed=args.seed,
-        progress=not args.json,
-        log=(lambda s: None) if args.json else print,
-        report_only=args.report_only,
-    )
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    out = Path(args.out)
+    if args.report_only:
+        if not out.is_dir():
+            raise ValidationError(f"--out: {out} is not a folder of an experiment run")
+    else:
+        out = check_folder_output(out)
+    with sigterm_as_interrupt():
+        summary = run_experiments(
+            names,
+            profile(args.profile),
+            out,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            seed=args.seed,
+            progress=not args.json,
+            log=(lambda s: None) if args.json else print,
+            report_only=args.report_only,
+        )
     if args.json:
         print(json.dumps(summary, default=str))
     else:

@@ -22,6 +22,7 @@ import numpy as np
 
 from pushpredict.bags import read_all
 from pushpredict.evaluation import push_scores, rollout_episodes
+from pushpredict.outputs import check_model_output, sigterm_as_interrupt
 from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -88,12 +89,16 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    episodes = read_all(args.data)
+    out = check_model_output(args.out, args.data)  # before any work: never replaces an input
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
     model = make_predictor(args.predictor, **_settings(args))
-    model.fit(episodes)
-    training = episodes_digest(episodes)
-    training["bags"] = [str(b) for b in args.data]
-    save_model(args.out, model, extra={"training": training, "seed": args.seed})
+    episodes = read_all(args.data)
+    with sigterm_as_interrupt():
+        model.fit(episodes)
+        training = episodes_digest(episodes)
+        training["bags"] = [str(b) for b in args.data]
+        save_model(out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
     if args.json:
         print(json.dumps(summary))

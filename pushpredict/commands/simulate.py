@@ -11,10 +11,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from pushpredict.outputs import check_bag_output, sigterm_as_interrupt
 from pushpredict_core.errors import ValidationError
 
 OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
 KINDS = ("forward", "backward", "down")
+#: Largest --pushes of one run (each push's seed is made up front; split bigger datasets into runs).
+MAX_PUSHES = 100_000
+MAX_JOBS = 256
 
 
 def register(subparsers: Any) -> None:
@@ -27,7 +31,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--kind", default="forward", help=f"push kind: {', '.join(KINDS)} (default forward)"
     )
-    p.add_argument("--pushes", type=int, required=True, help="number of pushes (> 0)")
+    p.add_argument("--pushes", type=int, required=True, help=f"number of pushes (1..{MAX_PUSHES})")
     p.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     p.add_argument(
         "--world",
@@ -67,18 +71,19 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.kind not in KINDS:
         raise ValidationError(f"--kind '{args.kind}' unknown (expected one of {', '.join(KINDS)})")
-    if args.pushes <= 0:
-        raise ValidationError(f"--pushes must be positive, got {args.pushes}")
-    if args.jobs <= 0:
-        raise ValidationError(f"--jobs must be positive, got {args.jobs}")
+    if not 0 < args.pushes <= MAX_PUSHES:
+        raise ValidationError(f"--pushes must be in 1..{MAX_PUSHES}, got {args.pushes}")
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
+    if not 0 < args.jobs <= MAX_JOBS:
+        raise ValidationError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     world = load_world(args.world)
     from pushpredict.bags import BagWriter
     from rig_sim.arm import JOINT_NAMES
     from rig_sim.dataset import PushOptions, check_request, iter_pushes
     fold = tuple(args.fold_angle_range) if args.fold_angle_range is not None else None
     check_request(args.object, args.kind, args.pushes, args.jobs, world, fold)  # type: ignore[arg-type]
-    if not args.out.parent.exists():
-        raise ValidationError(f"--out: folder {args.out.parent} does not exist")
+    out = check_bag_output(args.out, [args.world] if args.world is not None else [])
     opts = PushOptions(
         arm=args.arm,
         with_images=args.with_images,
@@ -95,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             results, total=args.pushes, desc=f"simulate {args.object}/{args.kind}", unit="push"
         )
     n = 0
-    with BagWriter(args.out) as writer:
+    with sigterm_as_interrupt(), BagWriter(out) as writer:
         for res in results:
             ep = res.episode
             shift = writer.write_episode(ep)

@@ -101,6 +101,27 @@ def get_predictor_class(name: str) -> type[Predictor]:
     return _REGISTRY[name]
 
 
+#: Range of every numeric setting that enters from outside (CLI, node parameters, model files);
+#: the predictors' own checks narrow it (e.g. ``H`` must also be positive).
+MAX_SETTING = 1e9
+#: Largest bandwidth meta-parameter ``H`` (bandwidths are data spreads times ``H``).
+MAX_H = 100.0
+
+
+def check_setting_values(name: str, settings: dict[str, Any]) -> None:
+    """Numbers finite and within +-:data:`MAX_SETTING`; ``H`` at most :data:`MAX_H`."""
+    for key, v in settings.items():
+        vals = v if isinstance(v, (list, tuple)) else [v]
+        for x in vals:
+            if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+                continue
+            if not (np.isfinite(x) and abs(x) <= MAX_SETTING):
+                raise ValidationError(f"{name}: setting {key} = {v!r} is not a finite number within +-{MAX_SETTING:g}")
+    h = settings.get("H")
+    if isinstance(h, (int, float)) and not isinstance(h, bool) and h > MAX_H:
+        raise ValidationError(f"{name}: H must be in (0, {MAX_H:g}], got {h!r}")
+
+
 def make_predictor(name: str, **settings: Any) -> Predictor:
     """Construct a registered predictor with keyword settings (unknown settings raise)."""
     cls = get_predictor_class(name)
@@ -108,6 +129,7 @@ def make_predictor(name: str, **settings: Any) -> Predictor:
     unknown = sorted(set(settings) - set(allowed))
     if unknown:
         raise ValidationError(f"{name}: unknown setting(s) {unknown} (allowed: {sorted(allowed)})")
+    check_setting_values(name, settings)
     return cls(**settings)
 
 
@@ -275,6 +297,7 @@ class Predictor(ABC):
         unknown = sorted(set(settings) - set(cls.setting_names()))
         if unknown:
             raise ValidationError(f"{cls.name}: unknown setting(s) {unknown} in saved state")
+        check_setting_values(cls.name, settings)
         obj = cls(**settings)
         obj._check_settings()
         obj.object_id_ = str(meta["object_id"])

@@ -151,12 +151,16 @@ def test_parse_config_rejects(raw: object, match: str) -> None:
 
 
 def test_load_config_errors(tmp_path: Path) -> None:
-    with pytest.raises(ValidationError, match=r"cannot be read"):
+    with pytest.raises(ValidationError, match=r"cannot read"):
         launcher.load_config(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("nodes: [unclosed\n")
-    with pytest.raises(ValidationError, match=r"is not valid YAML"):
+    with pytest.raises(ValidationError, match=r"not valid YAML"):
         launcher.load_config(bad)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(bytes(range(256)))
+    with pytest.raises(ValidationError, match=r"a binary file, not YAML text"):
+        launcher.load_config(binary)
 
 
 def test_main_dry_run_prints_commands(capsys: pytest.CaptureFixture[str]) -> None:
