@@ -103,12 +103,13 @@ class SuiteClient:
         self._executor = SingleThreadedExecutor(context=context)
         self._executor.add_node(self.node)
         self.push_client = ActionClient(self.node, ExecutePush, C.EXECUTE_PUSH)
-        self.predict_client = self.node.create_client(PredictPush, C.PREDICT_PUSH)
-        self.reset_client = self.node.create_client(Trigger, C.RESET_OBJECT)
-        self.stop_client = self.node.create_client(Trigger, C.STOP)
-        self.load_client = self.node.create_client(LoadModel, C.LOAD_MODEL)
-        self.list_client = self.node.create_client(ListModels, C.LIST_MODELS)
-        self.retrain_client = self.node.create_client(Retrain, C.RETRAIN)
+        q = C.SERVICE_QOS  # deep queues: concurrent calls from several threads all get answers
+        self.predict_client = self.node.create_client(PredictPush, C.PREDICT_PUSH, qos_profile=q)
+        self.reset_client = self.node.create_client(Trigger, C.RESET_OBJECT, qos_profile=q)
+        self.stop_client = self.node.create_client(Trigger, C.STOP, qos_profile=q)
+        self.load_client = self.node.create_client(LoadModel, C.LOAD_MODEL, qos_profile=q)
+        self.list_client = self.node.create_client(ListModels, C.LIST_MODELS, qos_profile=q)
+        self.retrain_client = self.node.create_client(Retrain, C.RETRAIN, qos_profile=q)
         self._object: tuple[np.ndarray, np.ndarray, float] | None = None
         self.object_info: dict[str, Any] | None = None
         self.episodes: list[PushEpisode] = []

@@ -80,6 +80,14 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+#: Service requests and responses: reliable, a deep queue, so that a burst of concurrent calls
+#: waits for a worker thread instead of being dropped (the default depth is 10).
+SERVICE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 #: Camera frames: best effort, shallow (sensor data).
 SENSOR_QOS = qos_profile_sensor_data
 

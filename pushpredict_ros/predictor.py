@@ -9,12 +9,25 @@ straight ``push`` given by its parameters, with the arm driver's 1 s rest at bot
 ``/pushpredict/prediction_markers`` (MarkerArray of object outlines along the trajectory).
 
 Bad requests get ``success=false`` and the reason: empty or non-monotonic trajectory, NaN,
-unknown frame or object, horizon < 0 or above ``max_horizon``. Before any model is trained the
-``fallback`` baseline (``attached``) answers and the message says so.
+unknown frame or object, horizon < 0 or above ``max_horizon`` (a finger path or push whose
+duration needs more steps than ``max_horizon`` too, unless ``horizon`` bounds it), a position
+farther than ``workspace_radius`` from the table origin, a push longer than that or lasting
+more than ``max_push_duration``, a path of more than ``max_path_poses`` poses. Before any model
+is trained the ``fallback`` baseline (``attached``) answers and the message says so. No request
+can stop the node: an unexpected error is answered as a refusal (``internal error: ...``).
 
-``/pushpredict/load_model`` (LoadModel) and ``/pushpredict/list_models`` (ListModels): a model
-is loaded outside the lock and swapped in under it; services run in a reentrant callback group
-on a multi-threaded executor, so predictions continue while a model loads.
+``initial_object_pose`` is "not given" (the object pose seen last on ``object_pose_topic`` is
+used, and the message says so) when its ``header.frame_id`` is empty and the pose is the
+default one (what a default-built request holds: position 0, quaternion w = 1), or when its
+quaternion is all zero. A given pose must name the frame ``table``.
+
+``/pushpredict/load_model`` (LoadModel) loads a model by its *name* in ``model_dir`` (a
+generation folder ``model_NNNN`` or a ``.npz`` file there; paths are refused), within the
+model file limits of :mod:`pushpredict_core.modelfile`; ``/pushpredict/list_models``
+(ListModels). A model is loaded outside the lock and swapped in under it; services run in a
+reentrant callback group on a multi-threaded executor with a deep request queue
+(:data:`~pushpredict_ros.common.SERVICE_QOS`), so predictions continue while a model loads and
+a burst of concurrent calls is answered rather than dropped.
 """
 
 from __future__ import annotations
@@ -44,7 +57,6 @@ from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
     RECORD_HZ,
-    default_horizon,
     outline_markers,
     path_arrays,
     path_msg,
@@ -57,6 +69,8 @@ from pushpredict_ros.conversions import (
 from pushpredict_ros.model_store import generations, latest_generation, load_generation
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+#: Most model files a generation folder may hold.
+MAX_MODELS_PER_GENERATION = 64
 
 
 @dataclass(frozen=True)
@@ -79,6 +93,8 @@ class Query:
     object_quat: np.ndarray
     t0: float
     object_id: str
+    #: The initial pose is the object pose seen last (the request gave none).
+    seen: bool = False
 
 
 def _baseline(name: str, object_id: str, shape: Shape) -> Predictor:
@@ -106,6 +122,9 @@ class PredictorNode(Node):
         d("fallback", "attached", "baseline before any model: 'attached' or 'static'")
         d("object_id", "box", "object of requests that name none")
         d("max_horizon", 3000, "largest accepted horizon (steps)")
+        d("workspace_radius", 2.0, "m: positions farther from the table origin are refused")
+        d("max_push_duration", 600.0, "s: longest push (motion time) accepted")
+        d("max_path_poses", 10000, "most poses of a request's finger_path")
         d("rate", RECORD_HZ, "Hz: prediction step rate")
         d("still_time", 1.0, "s the finger rests at both ends of a push given by parameters")
         d("seed", 0, "seed of the predictors' sampling")
@@ -129,17 +148,31 @@ class PredictorNode(Node):
         self.still = float(g("still_time").value)
         self.seed = int(g("seed").value)
         self.marker_every = int(g("marker_every").value)
-        if self.max_horizon < 1 or not self.rate > 0:
-            raise ValidationError("parameters max_horizon and rate: must be positive")
+        self.workspace_radius = float(g("workspace_radius").value)
+        self.max_push_duration = float(g("max_push_duration").value)
+        self.max_path_poses = int(g("max_path_poses").value)
+        if self.max_horizon < 1 or not 0 < self.rate <= 1000:
+            raise ValidationError("parameters max_horizon and rate: must be positive (rate <= 1000 Hz)")
+        if not 0 < self.workspace_radius <= 100 or not 0 < self.max_push_duration <= 86400:
+            raise ValidationError(
+                "parameters workspace_radius and max_push_duration: must be in (0, 100] m and (0, 86400] s"
+            )
+        if not 2 <= self.max_path_poses <= 1_000_000 or not 0 <= self.still <= 60:
+            raise ValidationError(
+                "parameters max_path_poses and still_time: must be in [2, 1e6] and [0, 60] s"
+            )
         self._lock = threading.Lock()
         self._active: ActiveModel | None = None
         self._shapes: dict[str, Shape] = {}
         self._object_pose: tuple[np.ndarray, np.ndarray, float] | None = None
         self.served = 0
         group = ReentrantCallbackGroup()
-        self.create_service(PredictPush, C.PREDICT_PUSH, self._on_predict, callback_group=group)
-        self.create_service(LoadModel, C.LOAD_MODEL, self._on_load, callback_group=group)
-        self.create_service(ListModels, C.LIST_MODELS, self._on_list, callback_group=group)
+        for srv, name, cb in (
+            (PredictPush, C.PREDICT_PUSH, self._on_predict),
+            (LoadModel, C.LOAD_MODEL, self._on_load),
+            (ListModels, C.LIST_MODELS, self._on_list),
+        ):
+            self.create_service(srv, name, cb, qos_profile=C.SERVICE_QOS, callback_group=group)
         state = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
             PoseStamped,
@@ -159,7 +192,7 @@ class PredictorNode(Node):
         start = str(g("model").value) or latest_generation(self.model_dir)
         if start:
             try:
-                self.load(str(start))
+                self.load(str(start), allow_path=True)
             except PushPredictError as exc:
                 self.get_logger().error(
                     f"model {start}: not loaded ({exc}); using the {self.fallback} baseline"
@@ -175,7 +208,12 @@ class PredictorNode(Node):
     def _on_object_pose(self, msg: PoseStamped) -> None:
         if msg.header.frame_id in ("", C.TABLE_FRAME):
             p, q = pose_arrays(msg.pose)
-            self._object_pose = (p, q, stamp_to_sec(msg.header.stamp))
+            n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
+            if not (np.all(np.isfinite(p)) and abs(n - 1.0) <= 1e-3):
+                return  # not a pose (NaN, non-unit quaternion): keep the last good one
+            if float(np.linalg.norm(p)) > self.workspace_radius:
+                return
+            self._object_pose = (p, q / n, stamp_to_sec(msg.header.stamp))
 
     def _on_object_info(self, msg: String) -> None:
         try:
@@ -185,19 +223,40 @@ class PredictorNode(Node):
             self.get_logger().warning(f"object info ignored: {exc}")
 
     # -- models ----------------------------------------------------------------------------
-    def resolve(self, name: str) -> Path:
-        """A model name (generation folder in ``model_dir``) or a path -> the path to load."""
-        p = Path(name)
-        if p.exists():
-            return p
-        q = self.model_dir / name
-        if q.exists():
-            return q
-        raise ValidationError(f"model '{name}': not a path nor a model in {self.model_dir}")
+    def resolve(self, name: str, *, allow_path: bool = False) -> Path:
+        """A model name (generation folder or ``.npz`` in ``model_dir``) -> the path to load.
 
-    def load(self, name: str) -> ActiveModel:
+        Requests give names only; ``allow_path`` (the ``model`` parameter, set by whoever starts
+        the node) also accepts a path.
+        """
+        if allow_path and Path(name).exists():
+            return Path(name)
+        if (
+            not name
+            or len(name) > 255
+            or name != Path(name).name
+            or "\\" in name
+            or name.startswith(".")
+        ):
+            raise ValidationError(
+                f"model '{name}': give the name of a model in model_dir (e.g. model_0003), not a path"
+            )
+        q = self.model_dir / name
+        if not q.exists():
+            raise ValidationError(f"model '{name}': no model of that name in {self.model_dir}")
+        try:
+            q.resolve().relative_to(self.model_dir.resolve())
+        except ValueError as exc:
+            raise ValidationError(f"model '{name}': links outside {self.model_dir}") from exc
+        if q.is_dir() and len(list(q.glob("*.npz"))) > MAX_MODELS_PER_GENERATION:
+            raise ValidationError(
+                f"model '{name}': more than {MAX_MODELS_PER_GENERATION} model files"
+            )
+        return q
+
+    def load(self, name: str, *, allow_path: bool = False) -> ActiveModel:
         """Load a generation and make it active (loading outside the lock, swap under it)."""
-        path = self.resolve(name)
+        path = self.resolve(name, allow_path=allow_path)
         models = load_generation(path)
         default = self.prefer if self.prefer in models else next(iter(models))
         active = ActiveModel(path.name, models, default)
@@ -212,6 +271,9 @@ class PredictorNode(Node):
             resp.success, resp.message = True, f"model {active.name} active ({active.default})"
         except PushPredictError as exc:
             resp.success, resp.message = False, str(exc)
+        except Exception as exc:  # a request never stops the node
+            self.get_logger().error(f"load_model '{req.name[:100]}': {type(exc).__name__}: {exc}")
+            resp.success, resp.message = False, f"internal error: {type(exc).__name__}: {exc}"
         return resp
 
     def _on_list(self, _req: ListModels.Request, resp: ListModels.Response) -> ListModels.Response:
@@ -270,6 +332,47 @@ class PredictorNode(Node):
             raise ValidationError(f"object_id: unknown object '{object_id}'") from exc
 
     # -- requests --------------------------------------------------------------------------
+    def _check_position(self, p: np.ndarray, what: str) -> None:
+        a = np.atleast_2d(p)
+        big = float(np.max(np.abs(a)))  # first, so that the norm cannot overflow
+        r = big if big > self.workspace_radius else float(np.max(np.linalg.norm(a, axis=-1)))
+        if r > self.workspace_radius:
+            raise ValidationError(
+                f"{what}: {r:.4g} m from the table origin, beyond workspace_radius "
+                f"{self.workspace_radius:g} m"
+            )
+
+    def _initial_pose(self, ip: PoseStamped) -> tuple[np.ndarray, np.ndarray, float, bool]:
+        """Initial object pose, its stamp and whether it is the pose seen last."""
+        op, oq = pose_arrays(ip.pose)
+        if not (np.all(np.isfinite(op)) and np.all(np.isfinite(oq))):
+            raise ValidationError("initial_object_pose: contains NaN or inf")
+        frame = ip.header.frame_id
+        default = not np.any(op) and (not np.any(oq) or np.array_equal(oq, IDENTITY))
+        if np.linalg.norm(oq) < 1e-9 or (frame == "" and default):  # not given
+            seen = self._object_pose
+            if seen is None:
+                raise ValidationError(
+                    "initial_object_pose: not given and no object pose received yet"
+                )
+            return seen[0], seen[1], seen[2], True
+        if frame == "":
+            raise ValidationError(
+                "initial_object_pose: a pose with an empty frame_id; set frame_id 'table' "
+                "(empty frame and default pose: the object pose seen last)"
+            )
+        if frame != C.TABLE_FRAME:
+            raise ValidationError(
+                f"initial_object_pose: unknown frame '{frame[:100]}' (expected 'table')"
+            )
+        if abs(np.linalg.norm(oq) - 1.0) > 1e-3:
+            raise ValidationError(
+                f"initial_object_pose: orientation is not a unit quaternion "
+                f"(norm {np.linalg.norm(oq):.4g})"
+            )
+        self._check_position(op, "initial_object_pose")
+        return op, oq / np.linalg.norm(oq), stamp_to_sec(ip.header.stamp), False
+
     def parse(self, req: PredictPush.Request) -> Query:
         """Validate a request into a :class:`Query`; raises ValidationError with the reason."""
         if req.horizon < 0:
@@ -278,47 +381,48 @@ class PredictorNode(Node):
             raise ValidationError(
                 f"horizon: {req.horizon} steps is above max_horizon {self.max_horizon}"
             )
+        if len(req.object_id) > 200 or len(req.model_name) > 255:
+            raise ValidationError("object_id / model_name: too long")
         object_id = req.object_id or self.object_id
         self._shape(object_id)
-        ip = req.initial_object_pose
-        op, oq = pose_arrays(ip.pose)
-        if not (np.all(np.isfinite(op)) and np.all(np.isfinite(oq))):
-            raise ValidationError("initial_object_pose: contains NaN or inf")
-        if np.linalg.norm(oq) < 1e-9:  # not given: the object pose seen last
-            seen = self._object_pose
-            if seen is None:
-                raise ValidationError(
-                    "initial_object_pose: not given and no object pose received yet"
-                )
-            op, oq, t0 = seen
-        else:
-            if ip.header.frame_id not in ("", C.TABLE_FRAME):
-                raise ValidationError(
-                    f"initial_object_pose: unknown frame '{ip.header.frame_id}' (expected 'table')"
-                )
-            if abs(np.linalg.norm(oq) - 1.0) > 1e-3:
-                raise ValidationError(
-                    f"initial_object_pose: orientation is not a unit quaternion "
-                    f"(norm {np.linalg.norm(oq):.4g})"
-                )
-            oq = oq / np.linalg.norm(oq)
-            t0 = stamp_to_sec(ip.header.stamp)
+        op, oq, t0, seen = self._initial_pose(req.initial_object_pose)
         if req.finger_path.poses:
             fp, fq = self._finger_from_path(req.finger_path, req.horizon)
         elif req.push.length != 0 or req.push.duration != 0:
             push = push_from_parameters(req.push, still=self.still)
-            h = req.horizon or default_horizon(push, self.rate)
+            if push.duration > self.max_push_duration:
+                raise ValidationError(
+                    f"push.duration: {push.duration:.4g} s is above max_push_duration "
+                    f"{self.max_push_duration:g} s"
+                )
+            self._check_position(push.start, "push.start")
+            self._check_position(push.end, "push: end point (start + length * direction)")
+            h = req.horizon or self._steps(push.total, "push (1 + duration + 1 s)")
             fp = planned_finger_path(push, h, self.rate)
             fq = np.tile(IDENTITY, (h + 1, 1))
         else:
             raise ValidationError("finger_path: empty trajectory and no push parameters given")
-        return Query(fp, fq, op, oq, t0, object_id)
+        return Query(fp, fq, op, oq, t0, object_id, seen)
+
+    def _steps(self, duration: float, what: str) -> int:
+        """Steps covering ``duration`` s at ``rate`` (at least 1), within ``max_horizon``."""
+        steps = duration * self.rate
+        if not steps <= self.max_horizon + 1e-9:
+            raise ValidationError(
+                f"{what}: {duration:.4g} s is {steps:.4g} steps at {self.rate:g} Hz, above "
+                f"max_horizon {self.max_horizon} (give a horizon to predict its start)"
+            )
+        return max(1, int(np.floor(steps + 1e-9)))
 
     def _finger_from_path(self, path: PathMsg, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        if len(path.poses) > self.max_path_poses:
+            raise ValidationError(
+                f"finger_path: {len(path.poses)} poses, above max_path_poses {self.max_path_poses}"
+            )
         arr = path_arrays(path)
-        bad = sorted({f for f in arr.frames if f not in ("", C.TABLE_FRAME)})
+        bad = sorted({f[:100] for f in arr.frames if f not in ("", C.TABLE_FRAME)})
         if bad:
-            raise ValidationError(f"finger_path: unknown frame(s) {bad} (expected 'table')")
+            raise ValidationError(f"finger_path: unknown frame(s) {bad[:5]} (expected 'table')")
         if not (
             np.all(np.isfinite(arr.pos))
             and np.all(np.isfinite(arr.quat))
@@ -339,8 +443,9 @@ class PredictorNode(Node):
                 f"finger_path: pose {int(np.argmax(np.abs(n - 1.0)))} orientation is not a "
                 "unit quaternion"
             )
+        self._check_position(arr.pos, "finger_path")
         duration = float(arr.stamps[-1] - arr.stamps[0])
-        h = horizon or max(1, int(np.floor(duration * self.rate + 1e-9)))
+        h = horizon or self._steps(duration, "finger_path")
         grid = np.minimum(
             arr.stamps[0] + np.arange(h + 1) / self.rate, arr.stamps[-1]
         )  # then hold the last pose
@@ -364,15 +469,26 @@ class PredictorNode(Node):
             resp.success, resp.message = False, str(exc)
             resp.compute_time = time.perf_counter() - t_start
             return resp
+        except Exception as exc:  # a request never stops the node
+            self.get_logger().error(f"predict_push: {type(exc).__name__}: {exc}")
+            resp.success = False
+            resp.message = f"internal error: {type(exc).__name__}: {str(exc)[:200]}"
+            resp.compute_time = time.perf_counter() - t_start
+            return resp
         pos, quat, conf = pos[0], quat[0], conf[0]
         stamps = q.t0 + np.arange(pos.shape[0]) / self.rate
         resp.predicted_path = path_msg(pos, quat, stamps)
         resp.confidence = [float(c) for c in conf]
         resp.success = True
         resp.compute_time = time.perf_counter() - t_start
-        resp.message = f"{what}: {pos.shape[0] - 1} steps"
+        resp.message = f"{what}: {pos.shape[0] - 1} steps" + (
+            "; initial pose: the object pose seen last" if q.seen else ""
+        )
         self.served += 1
-        self._publish(resp, model, q, pos, quat, what)
+        try:
+            self._publish(resp, model, q, pos, quat, what)
+        except Exception as exc:  # the answer stands even if publishing fails
+            self.get_logger().error(f"publishing the prediction: {type(exc).__name__}: {exc}")
         return resp
 
     def _publish(

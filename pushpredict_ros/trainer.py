@@ -218,7 +218,8 @@ class Trainer(Node):
                 "predictor not available: it will load the model when it starts"
             )
             return
-        future = self.load_client.call_async(LoadModel.Request(name=path))
+        # the predictor loads models by name from its model_dir (the same folder)
+        future = self.load_client.call_async(LoadModel.Request(name=Path(path).name))
 
         def done(f: Any) -> None:
             res = f.result()

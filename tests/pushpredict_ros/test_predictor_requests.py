@@ -292,7 +292,7 @@ def test_load_list_and_swap_models_under_concurrent_requests(served: Any) -> Non
     g0 = save_generation(models, 0, {"static": make_predictor("static").fit([ep])})
     g1 = save_generation(models, 1, {"attached": make_predictor("attached").fit([ep])})
     bad = client.load_model("model_9999")
-    assert not bad.success and "not a path nor a model" in bad.message
+    assert not bad.success and "no model of that name" in bad.message
     listed = client.list_models()
     assert list(listed.names) == ["model_0000", "model_0001"] and listed.active == ""
     assert list(listed.predictors) == ["static", "attached"]
@@ -313,7 +313,7 @@ def test_load_list_and_swap_models_under_concurrent_requests(served: Any) -> Non
         t.start()
     loads = 0
     while any(t.is_alive() for t in threads):
-        assert client.load_model(str(g0 if loads % 2 else g1)).success
+        assert client.load_model((g0 if loads % 2 else g1).name).success
         loads += 1
     for t in threads:
         t.join()
