@@ -4,6 +4,8 @@ A generation is a folder ``model_NNNN`` in the model directory holding one
 :mod:`pushpredict_core.modelfile` file per predictor (``<predictor>.npz``). It is written as a
 hidden temporary folder and renamed when every file is complete, so a reader never sees a
 partial generation. A single model file (``*.npz``) is also accepted wherever a generation is.
+Files are named after the model: ``<predictor>.npz``, or ``<predictor>@<object>.npz`` when a
+generation holds models of several objects (``<predictor>@all.npz``: trained on all of them).
 """
 
 from __future__ import annotations
@@ -19,10 +21,12 @@ from pushpredict_core.modelfile import load_model, save_model
 from pushpredict_core.predictors.base import Predictor
 
 GENERATION_PREFIX = "model_"
+#: Object key of a model trained on every object's episodes: ``<predictor>@all``.
+ALL_OBJECTS = "all"
 
 
 def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+    return "".join(c if c.isalnum() or c in "-_@" else "_" for c in name)
 
 
 def save_generation(

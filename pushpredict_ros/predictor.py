@@ -49,6 +49,7 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
+from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import interpolate_poses
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.predictors import make_predictor
@@ -66,7 +67,12 @@ from pushpredict_ros.conversions import (
     sec_to_stamp,
     stamp_to_sec,
 )
-from pushpredict_ros.model_store import generations, latest_generation, load_generation
+from pushpredict_ros.model_store import (
+    ALL_OBJECTS,
+    generations,
+    latest_generation,
+    load_generation,
+)
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 #: Most model files a generation folder may hold.
@@ -97,6 +103,11 @@ class Query:
     seen: bool = False
 
 
+def _kind(model: str) -> str:
+    """The predictor of a model name: ``KDEF-GA@rect1`` -> ``KDEF-GA``."""
+    return model.split("@", 1)[0]
+
+
 def _baseline(name: str, object_id: str, shape: Shape) -> Predictor:
     """A data-free baseline (``static``/``attached``) for ``object_id``, without training."""
     cls = get_predictor_class(name)
@@ -115,6 +126,10 @@ class PredictorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("predictor", **kwargs)
+        try:
+            load_plugins()  # the physics predictor (rig_sim, needs pybullet)
+        except ImportError:
+            pass
         d = C.declarer(self)
         d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
         d("model", "", "model to load at start ('' = newest in model_dir)")
@@ -258,7 +273,8 @@ class PredictorNode(Node):
         """Load a generation and make it active (loading outside the lock, swap under it)."""
         path = self.resolve(name, allow_path=allow_path)
         models = load_generation(path)
-        default = self.prefer if self.prefer in models else next(iter(models))
+        kinds = [n for n in models if _kind(n) == self.prefer]
+        default = self.prefer if self.prefer in models else (kinds or list(models))[0]
         active = ActiveModel(path.name, models, default)
         with self._lock:
             self._active = active
@@ -295,27 +311,56 @@ class PredictorNode(Node):
         return resp
 
     def _choose(self, model_name: str, object_id: str) -> tuple[Predictor, str]:
-        """The predictor that answers and a description for the response message."""
+        """The predictor that answers and a description for the response message.
+
+        A generation may hold one model per object (``KDEF-GA@rect1``) and one over all objects
+        (``KDEF-GA@all``): the object's own model answers, else the one over all objects (for
+        the object's shape), else the ``fallback`` baseline.
+        """
         with self._lock:
             active = self._active
         if model_name:
             if active is not None and model_name in active.models:
                 return active.models[model_name], f"model {active.name}/{model_name}"
             if active is not None and model_name == active.name:
-                return active.models[active.default], f"model {active.name}/{active.default}"
+                picked = self._pick(active, _kind(active.default), object_id)
+                return picked or (
+                    active.models[active.default], f"model {active.name}/{active.default}"
+                )
+            if active is not None:
+                picked = self._pick(active, model_name, object_id)
+                if picked is not None:
+                    return picked
             if model_name in ("static", "attached"):
                 return _baseline(
                     model_name, object_id, self._shape(object_id)
                 ), f"baseline '{model_name}'"
-            raise ValidationError(f"model_name: unknown model '{model_name}'")
+            raise ValidationError(f"model_name: unknown model '{model_name[:100]}'")
         if active is not None:
-            model = active.models[active.default]
-            if model.object_id_ == object_id:
-                return model, f"model {active.name}/{active.default}"
+            picked = self._pick(active, _kind(active.default), object_id)
+            if picked is not None:
+                return picked
         return (
             _baseline(self.fallback, object_id, self._shape(object_id)),
             f"no trained model for '{object_id}' yet: baseline '{self.fallback}'",
         )
+
+    def _pick(
+        self, active: ActiveModel, kind: str, object_id: str
+    ) -> tuple[Predictor, str] | None:
+        """The model of predictor ``kind`` for ``object_id`` in ``active``, or None."""
+        for name, m in active.models.items():
+            if _kind(name) == kind and m.object_id_ == object_id:
+                return m, f"model {active.name}/{name}"
+        mixed = f"{kind}@{ALL_OBJECTS}"
+        if mixed in active.models:
+            m = active.models[mixed]
+            own = object_id in m.trained_objects()
+            return m.for_shape(object_id, self._shape(object_id)), (
+                f"model {active.name}/{mixed}"
+                + ("" if own else f" (over all objects; no model of '{object_id}' itself)")
+            )
+        return None
 
     def _shape(self, object_id: str) -> Shape:
         with self._lock:

@@ -3,10 +3,16 @@
 Collects finished episodes from ``/pushpredict/episodes`` (PushEpisode) and, at start, from the
 recorder's dataset folder and any extra bags (parameter ``bags``). When ``retrain_every`` new
 episodes have arrived (and at least ``min_episodes`` exist) it fits every predictor named in
-``predictors`` on all episodes of the object in a background thread, writes them as a new model
-generation (:mod:`pushpredict_ros.model_store`, atomic) and asks the predictor to load it
+``predictors`` in a background thread, writes them as a new model generation
+(:mod:`pushpredict_ros.model_store`, atomic) and asks the predictor to load it by name
 (``/pushpredict/load_model``, asynchronously: the predictor is never blocked and the trainer
 never waits for it). ``/pushpredict/retrain`` (Retrain) trains on demand.
+
+What is modelled: with parameter ``object_id`` that object only; otherwise every object that has
+episodes. One object: files ``<predictor>.npz``. Several objects (e.g. a replay of the MIT
+sample's four shapes): ``<predictor>@<object>.npz`` for each object with at least
+``min_episodes`` episodes, and ``<predictor>@all.npz`` trained on all of them, which the
+predictor node uses for shapes that have no model of their own.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from pushpredict.bags import read_episodes
+from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.modelfile import episodes_digest
@@ -32,7 +39,7 @@ from pushpredict_core.predictors import available_predictors, make_predictor
 from pushpredict_core.predictors.base import Predictor
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
-from pushpredict_ros.model_store import next_generation_index, save_generation
+from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation
 from pushpredict_ros.recorder import dataset_files
 
 
@@ -65,13 +72,17 @@ class Trainer(Node):
         d("bags", [""], "extra bags (or dataset folders) to start from")
         d("predictors", ["KDEF-GA"], "predictors to train (registry names)")
         d("settings", "{}", "JSON {predictor: {setting: value}}")
-        d("object_id", "", "object to model ('' = the most common one)")
+        d("object_id", "", "object to model ('' = every object, one model each plus one over all)")
         d("retrain_every", 5, "new episodes between retrainings")
         d("min_episodes", 2, "episodes needed before the first training")
         d("load_existing", True, "read dataset_dir at start")
         d("notify_predictor", True, "call the predictor's load_model after training")
         d("episode_topic", C.EPISODES, "input topic, PushEpisode")
         g = self.get_parameter
+        try:
+            load_plugins()  # the physics predictor (rig_sim, needs pybullet)
+        except ImportError:
+            pass
         self.predictors = [str(x) for x in g("predictors").value if str(x)]
         if not self.predictors:
             raise ValidationError("parameter predictors: name at least one predictor")
@@ -152,13 +163,29 @@ class Trainer(Node):
             self._start_training(f"{new} new episodes")
 
     def training_set(self) -> list[Episode]:
-        """Episodes of the object being modelled (``object_id``, else the most common one)."""
+        """Episodes of the objects being modelled (``object_id``, else all)."""
         with self._lock:
             eps = list(self._episodes.values())
-        if not eps:
-            return []
-        obj = self.object_id or Counter(e.object_id for e in eps).most_common(1)[0][0]
-        return [e for e in eps if e.object_id == obj]
+        if self.object_id:
+            return [e for e in eps if e.object_id == self.object_id]
+        return eps
+
+    def training_sets(self, eps: list[Episode]) -> dict[str, list[Episode]]:
+        """Episodes of each model: ``""`` (one object), else per object and ``"all"``.
+
+        Objects with fewer than ``min_episodes`` episodes get no model of their own (the model
+        over all objects answers for them).
+        """
+        counts = Counter(e.object_id for e in eps)
+        if len(counts) <= 1:
+            return {"": eps} if eps else {}
+        sets = {
+            obj: [e for e in eps if e.object_id == obj]
+            for obj, n in sorted(counts.items())
+            if n >= self.min_episodes
+        }
+        sets[ALL_OBJECTS] = eps
+        return sets
 
     # -- training --------------------------------------------------------------------------
     def _start_training(self, why: str) -> bool:
@@ -188,8 +215,10 @@ class Trainer(Node):
                 )
             t0 = time.perf_counter()
             fitted: dict[str, Predictor] = {}
-            for name in names:
-                fitted[name] = make_predictor(name, **self.settings.get(name, {})).fit(eps)
+            for key, subset in self.training_sets(eps).items():
+                for name in names:
+                    model = make_predictor(name, **self.settings.get(name, {})).fit(subset)
+                    fitted[f"{name}@{key}" if key else name] = model
             index = next_generation_index(self.model_dir)
             path = save_generation(
                 self.model_dir,
@@ -200,12 +229,22 @@ class Trainer(Node):
             dt = time.perf_counter() - t0
             self.generations_written += 1
             self.last_model = str(path)
+            objects = dict(sorted(Counter(e.object_id for e in eps).items()))
             self.get_logger().info(
-                f"trained {names} on {len(eps)} episodes ({why}) in {dt:.2f} s -> {path}"
+                f"trained {sorted(fitted)} on {len(eps)} episodes of {objects} ({why}) "
+                f"in {dt:.2f} s -> {path}"
             )
             self.pub_update.publish(
                 String(
-                    data=json.dumps({"path": str(path), "episodes": len(eps), "predictors": names})
+                    data=json.dumps(
+                        {
+                            "path": str(path),
+                            "episodes": len(eps),
+                            "predictors": names,
+                            "models": sorted(fitted),
+                            "objects": objects,
+                        }
+                    )
                 )
             )
             if self.notify:

@@ -111,7 +111,7 @@ CATALOGUE = [
     ("box of size 1e308", "train --predictor static --data {d}/hugebox.mcap --out {d}/m.npz",
      "box.size: must be in (0, 5.0] m"),
     ("simulate 10^12 pushes", "simulate --object box --pushes 1000000000000 --out {d}/x.mcap",
-     "--pushes must be in 1..100000"),
+     "--pushes must be positive, at most 100000, got 1000000000000"),
     ("simulate negative seed", "simulate --object box --pushes 1 --seed -1 --out {d}/x.mcap",
      "--seed must be in 0..2**63-1"),
     ("unreachable scheduler", "experiment L1 --profile smoke --out {d}/exp --scheduler tcp://127.0.0.1:1",
