@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -255,7 +255,7 @@ def _read_yaml(path: Path) -> dict[str, Any]:
 
 
 def _fields(cls: type) -> set[str]:
-    return set(cls.__dataclass_fields__)
+    return {f.name for f in fields(cls)}
 
 
 #: The keys each part of a world file may hold (anything else is a typo and is refused).

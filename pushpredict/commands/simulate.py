@@ -72,11 +72,11 @@ def run(args: argparse.Namespace) -> int:
     if args.kind not in KINDS:
         raise ValidationError(f"--kind '{args.kind}' unknown (expected one of {', '.join(KINDS)})")
     if not 0 < args.pushes <= MAX_PUSHES:
-        raise ValidationError(f"--pushes must be in 1..{MAX_PUSHES}, got {args.pushes}")
+        raise ValidationError(f"--pushes must be positive, at most {MAX_PUSHES}, got {args.pushes}")
     if not 0 <= args.seed < 2**63:
         raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
     if not 0 < args.jobs <= MAX_JOBS:
-        raise ValidationError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
+        raise ValidationError(f"--jobs must be positive, at most {MAX_JOBS}, got {args.jobs}")
     world = load_world(args.world)
     from pushpredict.bags import BagWriter
     from rig_sim.arm import JOINT_NAMES

@@ -115,7 +115,7 @@ def check_setting_values(name: str, settings: dict[str, Any]) -> None:
         for x in vals:
             if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
                 continue
-            if not (np.isfinite(x) and abs(x) <= MAX_SETTING):
+            if not (np.isfinite(float(x)) and abs(float(x)) <= MAX_SETTING):
                 raise ValidationError(f"{name}: setting {key} = {v!r} is not a finite number within +-{MAX_SETTING:g}")
     h = settings.get("H")
     if isinstance(h, (int, float)) and not isinstance(h, bool) and h > MAX_H:

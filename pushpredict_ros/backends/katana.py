@@ -35,6 +35,12 @@ time-out 0.15 s x 4 attempts + 0.25 s for the freeze). :meth:`stop` (stop servic
 cancel, the driver's watchdog) ends a motion at the next position reading (every
 ``poll_period`` = 20 ms) with a freeze.
 
+Reconnection: a lost link (connection closed or reset, or no reply after the retries) is
+closed; the next reading (the driver's idle state publishing, or a push's planning) opens it
+again, at most once every ``reconnect_period`` s (1 s), and checks calibration as at start. So
+after the emulator or a real arm's link drops and comes back, the driver serves pushes again
+without a restart; until then pushes are refused with the link error.
+
 Settings not passed to the constructor are read from environment variables (the ``arm_driver``
 node does not declare Katana parameters; the launch YAML sets them with ``env:``):
 ``PUSHPREDICT_KATANA_URL``, ``PUSHPREDICT_KATANA_PITCH``, ``PUSHPREDICT_KATANA_BASE_XYZ``
@@ -69,6 +75,7 @@ from pushpredict_ros.katana.backend import KatanaBackend
 from pushpredict_ros.katana.errors import (
     KatanaConnectionError,
     KatanaError,
+    KatanaReplyTimeoutError,
     KinematicsError,
     SafetyError,
 )
@@ -247,6 +254,7 @@ class KatanaArmBackend(ArmBackend):
         ramp_time: float = 0.4,
         knot_dt: float = 0.05,
         approach_fraction: float = 0.5,
+        reconnect_period: float = 1.0,
         katana_options: Mapping[str, Any] | None = None,
         env: Mapping[str, str] | None = None,
     ) -> None:
@@ -274,6 +282,7 @@ class KatanaArmBackend(ArmBackend):
             "ramp_time": (ramp_time, math.isfinite(ramp_time) and ramp_time >= 0),
             "knot_dt": (knot_dt, 0.01 <= knot_dt <= 1.0),
             "approach_fraction": (approach_fraction, 0 < approach_fraction <= 1),
+            "reconnect_period": (reconnect_period, 0 <= reconnect_period <= 60),
         }
         for field_name, (value, ok) in checks.items():
             if not ok:
@@ -294,6 +303,10 @@ class KatanaArmBackend(ArmBackend):
         self.ramp_time = float(ramp_time)
         self.knot_dt = float(knot_dt)
         self.approach_fraction = float(approach_fraction)
+        self.reconnect_period = float(reconnect_period)
+        self._last_attempt = -math.inf
+        self.reconnects = 0  # links opened again after a loss
+        self._connected_once = False
         opts = dict(katana_options or {})
         opts.setdefault("reply_timeout", rt)
         # Tighter than KatanaBackend's defaults (0.05 rad for 0.3 s) so that a stalled motor is
@@ -324,6 +337,7 @@ class KatanaArmBackend(ArmBackend):
     # -- lifecycle -------------------------------------------------------------------------
     def connect(self) -> None:
         """Open the link and refuse to run an arm that is not calibrated (KNI calibrates)."""
+        self._last_attempt = time.monotonic()
         self.katana.connect()
         try:
             self.katana.check_calibration()
@@ -331,9 +345,35 @@ class KatanaArmBackend(ArmBackend):
         except KatanaError:
             self.katana.close()
             raise
+        self._connected_once = True
 
     def close(self) -> None:
         self.katana.close()
+
+    @property
+    def connected(self) -> bool:
+        return self.katana.connected
+
+    def _link_lost(self) -> None:
+        """Close a link that failed, so that the next reading opens it again."""
+        self.katana.close()
+        with self._state_lock:
+            self._reading = None  # positions of the lost link are not the arm's now
+
+    def _ensure_link(self) -> None:
+        """Reopen a lost link (at most every ``reconnect_period`` s); raise if still down."""
+        if self.connected:
+            return
+        wait = self._last_attempt + self.reconnect_period - time.monotonic()
+        if wait > 0:
+            state = "lost" if self._connected_once else "not connected"
+            raise KatanaConnectionError(
+                f"katana: link to {self.url} {state}; next connection attempt in {wait:.1f} s"
+            )
+        again = self._connected_once
+        self.connect()
+        if again:
+            self.reconnects += 1
 
     # -- state -----------------------------------------------------------------------------
     def _on_counts(self, counts: list[int]) -> None:
@@ -371,7 +411,12 @@ class KatanaArmBackend(ArmBackend):
     def _current(self) -> tuple[float, FloatArray, FloatArray]:
         """The latest reading; read now unless a motion is reading (then its latest)."""
         if not self._moving:
-            self.katana.read_counts()
+            self._ensure_link()
+            try:
+                self.katana.read_counts()
+            except (KatanaConnectionError, KatanaReplyTimeoutError):
+                self._link_lost()
+                raise
         with self._state_lock:
             if self._reading is None:
                 raise KatanaError("katana backend: no position reading yet (call connect())")
@@ -512,12 +557,14 @@ class KatanaArmBackend(ArmBackend):
             self.katana.freeze_best_effort()
             traj.reason = "stopped"
             return traj
-        except KatanaError:
+        except KatanaError as exc:
             # KatanaBackend froze the motors if the error came from a trajectory (a second
             # freeze would only delay the report); errors of the still phases freeze here.
             self._moving = False
             if not in_traj:
                 self.katana.freeze_best_effort()
+            if isinstance(exc, (KatanaConnectionError, KatanaReplyTimeoutError)):
+                self._link_lost()
             raise
         finally:
             self._moving = False

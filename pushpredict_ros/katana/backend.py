@@ -235,6 +235,11 @@ class KatanaBackend:
                 self.close()
                 raise
 
+    @property
+    def connected(self) -> bool:
+        """The link is open (it may still have failed since; a failed one is closed by callers)."""
+        return self._transport is not None
+
     def close(self) -> None:
         """Close the link (does not move the arm); idempotent."""
         with self._lock:

@@ -308,3 +308,55 @@ def test_fifty_concurrent_calls_are_all_answered(served: Any) -> None:
     assert (answered, refused) == (40, 10)
     assert all(r.success == bool(i % 5) for i, r in answers)
     assert node.served >= 40
+
+
+# ---------------------------------------------------------------- Katana link drop and return
+def _katana_counts(p: np.ndarray, pitch: float) -> tuple[int, ...]:
+    from pushpredict_ros.katana.kinematics import KATANA_6M180_MOTORS, angles_to_counts, inverse_kinematics
+
+    q = inverse_kinematics(p, pitch)
+    return (*(int(c) for c in angles_to_counts(q)), KATANA_6M180_MOTORS[5].encoder_offset)
+
+
+def test_katana_backend_reconnects_after_the_emulator_link_drops_and_comes_back() -> None:
+    from pushpredict_ros.backends.base import LimitError
+    from pushpredict_ros.backends.katana import KatanaArmBackend
+    from pushpredict_ros.katana.emulator import KatanaEmulator
+    from pushpredict_ros.katana.errors import KatanaError
+
+    start, end, pitch = np.array([0.40, -0.08, 0.03]), np.array([0.40, 0.02, 0.03]), -1.0
+    counts = _katana_counts(start, pitch)
+    emu = KatanaEmulator(initial_counts=counts)
+    host, port = emu.serve_tcp()
+    backend = KatanaArmBackend(url=f"tcp://{host}:{port}", pitch=pitch, env={}, reconnect_period=0.2)
+    emu2: KatanaEmulator | None = None
+    try:
+        backend.connect()
+        backend.sample()
+        emu.close()  # the link drops (controller off, cable out)
+        with pytest.raises(KatanaError):
+            for _ in range(3):
+                backend.sample()
+        assert not backend.connected
+        with pytest.raises(LimitError, match="cannot read the arm position"):
+            backend.execute_line(start, end, 1.0, still=0.1)
+        emu2 = KatanaEmulator(initial_counts=counts)  # ... and comes back on the same address
+        emu2.serve_tcp(host, port)
+        deadline = time.monotonic() + 5.0
+        while True:
+            try:
+                s = backend.sample()
+                break
+            except KatanaError:
+                assert time.monotonic() < deadline, "the backend did not reconnect within 5 s"
+                time.sleep(0.05)
+        assert backend.reconnects == 1 and backend.connected
+        np.testing.assert_allclose(s.tip_pos, start, atol=2e-3)
+        traj = backend.execute_line(start, end, 1.0, lambda _p, _s: None, still=0.1)
+        assert traj.completed and len(traj.samples) > 10
+        np.testing.assert_allclose(traj.samples[-1].tip_pos, end, atol=5e-3)
+    finally:
+        backend.close()
+        emu.close()
+        if emu2 is not None:
+            emu2.close()
