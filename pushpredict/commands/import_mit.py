@@ -8,6 +8,8 @@ from typing import Any
 
 from pushpredict.bags import write_episodes
 from pushpredict.mit_import import import_folder
+from pushpredict.outputs import check_bag_output
+from pushpredict_core.errors import ValidationError
 
 
 def register(sub: Any) -> None:
@@ -26,6 +28,9 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not 0 < args.rate <= 1000:  # also NaN
+        raise ValidationError(f"--rate must be in (0, 1000] Hz, got {args.rate}")
+    check_bag_output(args.out, [args.src])  # before the work: never replaces the input
     eps = import_folder(args.src, mesh_dir=args.meshes, rate_hz=args.rate, progress=not args.json)
     n = write_episodes(args.out, eps)
     objects: dict[str, int] = {}

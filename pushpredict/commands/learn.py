@@ -108,7 +108,14 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_POINTS = 100_000
+
+
 def _load(args: argparse.Namespace) -> tuple[Predictor, list[Episode], np.random.Generator]:
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
+    if not 1 <= getattr(args, "points", 1) <= MAX_POINTS:
+        raise ValidationError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     model, meta = load_model(args.model)
     episodes = read_all([args.data])
     if not args.allow_other_object:

@@ -137,6 +137,13 @@ CATALOGUE = [
      "metadata settings.H = 1e+308 is beyond +-1e+12"),
     ("model header of 10^12 elements", "predict --model {d}/header.npz --data {d}/box.mcap",
      "claims shape (1000000000000,)"),
+    ("import-mit over a user folder", "import-mit {d}/user --out {d}/user",
+     "is an input"),
+    ("import-mit rate nan", "import-mit {d}/user --out {d}/x.mcap --rate nan", "--rate must be in (0, 1000] Hz"),
+    ("evaluate --points 10^12", "evaluate --model {d}/kdef.npz --data {d}/box.mcap --points 1000000000000",
+     "--points must be in 1..100000"),
+    ("predict --seed -1", "predict --model {d}/kdef.npz --data {d}/box.mcap --seed -1",
+     "--seed must be in 0..2**63-1"),
     ("model zip bomb", "evaluate --model {d}/bomb.npz --data {d}/box.mcap",
      f"bytes uncompressed, above the limit of {MAX_MODEL_BYTES} bytes"),
 ]
