@@ -107,6 +107,7 @@ class Trainer(Node):
         self._lock = threading.Lock()
         self._new = 0
         self._training: threading.Thread | None = None
+        self._busy = False  # a background training runs (guarded by _lock)
         self._train_lock = threading.Lock()
         self.generations_written = 0
         self.last_model = ""
@@ -188,22 +189,40 @@ class Trainer(Node):
         return sets
 
     # -- training --------------------------------------------------------------------------
-    def _start_training(self, why: str) -> bool:
-        if self._training is not None and self._training.is_alive():
-            return False
+    def _start_training(self, why: str, names: list[str] | None = None) -> bool:
+        """Train in the background unless a training runs (then it trains again when done)."""
         with self._lock:
+            if self._busy:
+                return False
+            self._busy = True
             self._new = 0
         self._training = threading.Thread(
-            target=self._train_logged, args=(why, self.predictors), name="trainer", daemon=True
+            target=self._train_logged,
+            args=(why, names or self.predictors),
+            name="trainer",
+            daemon=True,
         )
         self._training.start()
         return True
 
     def _train_logged(self, why: str, names: list[str]) -> None:
+        """Train, then again while ``retrain_every`` new episodes arrived meanwhile (e.g. a
+        fast replay): the last model always covers the episodes up to the last trigger."""
         try:
-            self.train(names, why=why)
-        except PushPredictError as exc:
-            self.get_logger().error(f"training failed: {exc}")
+            while True:
+                try:
+                    self.train(names, why=why)
+                except PushPredictError as exc:
+                    self.get_logger().error(f"training failed: {exc}")
+                with self._lock:
+                    pending = self._new
+                    if pending < self.retrain_every:
+                        return
+                    self._new = 0
+                why, names = f"{pending} new episodes arrived while training", self.predictors
+        finally:
+            with self._lock:
+                self._busy = False
 
     def train(self, names: list[str], *, why: str = "requested") -> Path:
         """Fit ``names`` on the training set, write a generation, notify the predictor."""
@@ -283,13 +302,9 @@ class Trainer(Node):
             except PushPredictError as exc:
                 resp.success, resp.message = False, str(exc)
             return resp
-        if self._training is not None and self._training.is_alive():
+        if not self._start_training("requested", names):
             resp.success, resp.message = False, "busy: training already running"
             return resp
-        self._training = threading.Thread(
-            target=self._train_logged, args=("requested", names), daemon=True
-        )
-        self._training.start()
         resp.success, resp.message = True, "training started"
         return resp
 
