@@ -222,6 +222,9 @@ class BagWriter:
             src = self._bagdir / f"{self._bagdir.name}.mcap"
             os.replace(src, self.path)
         else:
+            if self.path.is_dir() and not is_bag_folder(self.path):  # changed while writing
+                shutil.rmtree(self._tmpdir, ignore_errors=True)
+                raise BagError(f"{self.path}: no longer a bag folder; not replacing it")
             if self.path.exists():
                 shutil.rmtree(self.path) if self.path.is_dir() else self.path.unlink()
             os.replace(self._bagdir, self.path)

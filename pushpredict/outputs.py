@@ -9,7 +9,8 @@ traceback after the work is done):
   (``.npz`` holding ``__meta__``) for ``train``, a bag (an MCAP file, or a rosbag2 folder
   holding only ``metadata.yaml`` and storage files) for ``simulate``; an existing folder with
   anything else in it, or a file of another kind, is refused;
-* ``experiment`` writes into a folder: an existing file of that name is refused.
+* ``experiment`` writes into a folder: an existing file of that name is refused, and so is an
+  existing folder that is neither empty nor the folder of an earlier run (which is resumed).
 
 Outputs themselves are written under a temporary name in the target's folder and renamed when
 complete (see :mod:`pushpredict.bags` and :mod:`pushpredict_core.modelfile`);
@@ -31,6 +32,8 @@ from types import FrameType
 from pushpredict_core.errors import ValidationError
 
 MCAP_MAGIC = b"\x89MCAP"
+#: Entries that mark a folder as an experiment run (``experiment --out`` resumes it).
+EXPERIMENT_MARKERS = {"cells", "cache", "selection.json", "manifest.json"}
 #: Files a rosbag2 folder written by pushpredict (or ros2 bag) may hold.
 BAG_FOLDER_SUFFIXES = (".mcap", ".db3", ".db3-wal", ".db3-shm", ".yaml", ".zstd")
 
@@ -150,6 +153,12 @@ def check_folder_output(out: str | Path) -> Path:
         except OSError as exc:
             raise ValidationError(f"--out: cannot create {p} ({exc.strerror or exc})") from exc
     else:
+        names = {e.name for e in p.iterdir()}
+        if names and not names & EXPERIMENT_MARKERS:
+            raise ValidationError(
+                f"--out: {p} is a folder that holds no experiment run; not writing into it "
+                "(give a new or empty folder, or the folder of a run to resume)"
+            )
         check_writable_folder(p)
     return p
 

@@ -100,6 +100,8 @@ CATALOGUE = [
      "is an existing folder; give a model file name"),
     ("experiment --out a file", "experiment L1 --profile smoke --out {d}/afile",
      "exists and is not a folder"),
+    ("experiment into a user folder", "experiment L1 --profile smoke --out {d}/user",
+     "is a folder that holds no experiment run; not writing into it"),
     ("train --H 1e308", "train --predictor KDEF-GA --H 1e308 --data {d}/box.mcap --out {d}/m.npz",
      "setting H = 1e+308 is not a finite number"),
     ("train --H 500", "train --predictor KDEF-GA --H 500 --data {d}/box.mcap --out {d}/m.npz",
