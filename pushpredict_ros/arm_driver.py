@@ -177,7 +177,9 @@ class ArmDriver(Node):
             cancel_callback=lambda _goal: CancelResponse.ACCEPT,
             callback_group=reentrant,
         )
-        self.create_service(Trigger, C.STOP, self._on_stop, callback_group=reentrant)
+        self.create_service(
+            Trigger, C.STOP, self._on_stop, qos_profile=C.SERVICE_QOS, callback_group=reentrant
+        )
         if hasattr(self.backend, "reset_object"):
             self.create_service(Trigger, C.RESET_OBJECT, self._on_reset, callback_group=reentrant)
         self.create_subscription(

@@ -122,7 +122,9 @@ class Trainer(Node):
             C.EPISODE_QOS,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
-        self.create_service(Retrain, C.RETRAIN, self._on_retrain, callback_group=reentrant)
+        self.create_service(
+            Retrain, C.RETRAIN, self._on_retrain, qos_profile=C.SERVICE_QOS, callback_group=reentrant
+        )
         self.pub_update = self.create_publisher(String, C.MODEL_UPDATE, C.LATCHED_QOS)
         self.load_client = self.create_client(LoadModel, C.LOAD_MODEL, callback_group=reentrant)
         self.get_logger().info(
