@@ -153,3 +153,34 @@ def test_trainer_trains_the_physics_predictor(rclpy_context: Context, tmp_path: 
         assert final.x > 0.41  # the simulated box was pushed along +x
     finally:
         client.close()
+
+
+def test_episodes_that_arrive_while_training_are_trained_on_when_it_ends(
+    rclpy_context: Context, tmp_path: Path, spin: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from pushpredict_interfaces.msg import PushEpisode
+
+    from pushpredict_core.modelfile import read_model
+    from pushpredict_core.predictors import base
+    from pushpredict_core.predictors.baselines import StaticPredictor
+    from pushpredict_ros import common as C
+    from pushpredict_ros.conversions import episode_msg
+
+    class SlowStatic(StaticPredictor):
+        name = "slow-static"
+
+        def _fit(self, episodes: list[Any]) -> None:
+            time.sleep(1.0)  # a training long enough for the other episodes to arrive meanwhile
+
+    monkeypatch.setitem(base._REGISTRY, "slow-static", SlowStatic)
+    trainer = _trainer(rclpy_context, tmp_path, predictors=["slow-static"], retrain_every=2, min_episodes=2)
+    sender = Node("test_episode_sender", context=rclpy_context)
+    spin(trainer, sender)
+    pub = sender.create_publisher(PushEpisode, C.EPISODES, C.EPISODE_QOS)
+    for i in range(7):
+        pub.publish(episode_msg(_box_episode(i), episode_id=f"e{i}"))
+    _wait(lambda: len(trainer._episodes) == 7)
+    _wait(lambda: trainer.generations_written >= 2 and not trainer._busy)
+    gens = sorted((tmp_path / "models").iterdir())
+    last = read_model(gens[-1] / "slow-static.npz")[1]["training"]["episodes"]
+    assert last == 7, [read_model(g / "slow-static.npz")[1]["training"]["episodes"] for g in gens]
