@@ -92,17 +92,26 @@ class LaunchConfig:
     sigterm_timeout: float = 2.0
 
 
+#: Upper bounds of the launch file's numbers (seconds, restarts).
+MAX_SECONDS = 3600.0
+MAX_RESTARTS = 10_000
+
+
 def _number(value: object, where: str, *, minimum: float = 0.0) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValidationError(f"{where} must be a number, got {value!r}")
-    if not minimum <= float(value) < float("inf"):
-        raise ValidationError(f"{where} must be a finite number >= {minimum}, got {value!r}")
+    if not minimum <= float(value) <= MAX_SECONDS:
+        raise ValidationError(
+            f"{where} must be a number in [{minimum:g}, {MAX_SECONDS:g}] s, got {value!r}"
+        )
     return float(value)
 
 
 def _count(value: object, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValidationError(f"{where} must be a non-negative integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_RESTARTS:
+        raise ValidationError(
+            f"{where} must be an integer in [0, {MAX_RESTARTS}], got {value!r}"
+        )
     return value
 
 

@@ -143,6 +143,11 @@ def test_node_command_with_parameters_and_args() -> None:
         ),
         ({"domain_id": 300, "nodes": [{"name": "a", "module": "m"}]}, r"domain_id must be in"),
         ({"sigint_timeout": "x", "nodes": [{"name": "a", "module": "m"}]}, r"sigint_timeout"),
+        (
+            {"nodes": [{"name": "a", "module": "m", "respawn_delay": 1e308}]},
+            r"respawn_delay must be a number in \[0, 3600\] s, got 1e\+308",
+        ),
+        ({"max_restarts": 10**12, "nodes": [{"name": "a", "module": "m"}]}, r"max_restarts must be an integer in"),
     ],
 )
 def test_parse_config_rejects(raw: object, match: str) -> None:
