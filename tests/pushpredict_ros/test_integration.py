@@ -270,3 +270,52 @@ def test_command_line_clients(suite: tuple[Suite, SuiteClient], ros_domain_id: i
         timeout=60,
     )
     assert out.returncode == 1 and "refused: workspace: end" in out.stdout
+
+
+def test_recorder_killed_mid_push_is_restarted_and_earlier_episodes_intact(
+    suite: tuple[Suite, SuiteClient],
+) -> None:
+    """Fault drill (issue 18): kill -9 of the recorder once a push has started; the push in
+    progress is not recorded, every finished episode stays intact, the next push is recorded."""
+    from std_msgs.msg import String
+
+    from pushpredict_ros import common as C
+
+    s, client = suite
+    rng = np.random.default_rng(11)
+    before = read_dataset(s.dataset)
+    old_pid = s.pid("recorder")
+    started = threading.Event()
+    client.node.create_subscription(
+        String, C.PUSH_EVENT, lambda m: json.loads(m.data)["event"] == "start" and started.set(),
+        C.EVENT_QOS,
+    )
+    time.sleep(0.5)
+    push, _initial = _sample_push(client, rng)
+    result: dict[str, Any] = {}
+    t = threading.Thread(
+        target=lambda: result.update(res=client.push(push.start, push.end, push.duration))
+    )
+    t.start()
+    assert started.wait(30), "no push start event"
+    os.kill(old_pid, signal.SIGKILL)
+    t.join(timeout=60)
+    assert result["res"].success and result["res"].episode_index == -1, result["res"].message
+    deadline = time.monotonic() + 30
+    while s.pid("recorder") == old_pid or not any(
+        "next episode" in line for line in s.lines[-40:] if "[recorder]" in line
+    ):
+        assert time.monotonic() < deadline, "recorder not restarted"
+        time.sleep(0.1)
+    assert any("recorder exited with code -9; restart 1/" in line for line in s.lines)
+    res2 = None
+    for _ in range(3):  # the new recorder may not have matched the arm driver yet
+        push2, _ = _sample_push(client, rng)
+        res2 = client.push(push2.start, push2.end, push2.duration)
+        if res2.episode_index >= 0:
+            break
+    assert res2 is not None and res2.success and res2.episode_index == len(before), res2
+    stored = read_dataset(s.dataset)
+    assert len(stored) == len(before) + 1
+    assert episodes_digest(stored[: len(before)]) == episodes_digest(before)
+    assert not [p.name for p in s.dataset.iterdir() if p.name.startswith(".")]
