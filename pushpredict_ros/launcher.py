@@ -92,17 +92,26 @@ class LaunchConfig:
     sigterm_timeout: float = 2.0
 
 
+#: Upper bounds of the launch file's numbers (seconds, restarts).
+MAX_SECONDS = 3600.0
+MAX_RESTARTS = 10_000
+
+
 def _number(value: object, where: str, *, minimum: float = 0.0) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValidationError(f"{where} must be a number, got {value!r}")
-    if not minimum <= float(value) < float("inf"):
-        raise ValidationError(f"{where} must be a finite number >= {minimum}, got {value!r}")
+    if not minimum <= float(value) <= MAX_SECONDS:
+        raise ValidationError(
+            f"{where} must be a number in [{minimum:g}, {MAX_SECONDS:g}] s, got {value!r}"
+        )
     return float(value)
 
 
 def _count(value: object, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValidationError(f"{where} must be a non-negative integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_RESTARTS:
+        raise ValidationError(
+            f"{where} must be an integer in [0, {MAX_RESTARTS}], got {value!r}"
+        )
     return value
 
 
@@ -187,15 +196,10 @@ def load_config(path: str | os.PathLike[str]) -> LaunchConfig:
     ValidationError
         If the file is missing, is not YAML, or does not validate.
     """
+    from rig_sim.world import read_yaml_file  # size, binary and alias-bomb checks
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ValidationError(f"launch config {str(p)!r} cannot be read: {exc}") from exc
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValidationError(f"launch config {str(p)!r} is not valid YAML: {exc}") from exc
+    raw = read_yaml_file(p, what="launch config")
     return parse_config(raw, source=f"launch config {str(p)!r}")
 
 

@@ -3,10 +3,16 @@
 Collects finished episodes from ``/pushpredict/episodes`` (PushEpisode) and, at start, from the
 recorder's dataset folder and any extra bags (parameter ``bags``). When ``retrain_every`` new
 episodes have arrived (and at least ``min_episodes`` exist) it fits every predictor named in
-``predictors`` on all episodes of the object in a background thread, writes them as a new model
-generation (:mod:`pushpredict_ros.model_store`, atomic) and asks the predictor to load it
+``predictors`` in a background thread, writes them as a new model generation
+(:mod:`pushpredict_ros.model_store`, atomic) and asks the predictor to load it by name
 (``/pushpredict/load_model``, asynchronously: the predictor is never blocked and the trainer
 never waits for it). ``/pushpredict/retrain`` (Retrain) trains on demand.
+
+What is modelled: with parameter ``object_id`` that object only; otherwise every object that has
+episodes. One object: files ``<predictor>.npz``. Several objects (e.g. a replay of the MIT
+sample's four shapes): ``<predictor>@<object>.npz`` for each object with at least
+``min_episodes`` episodes, and ``<predictor>@all.npz`` trained on all of them, which the
+predictor node uses for shapes that have no model of their own.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from pushpredict.bags import read_episodes
+from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.modelfile import episodes_digest
@@ -32,7 +39,7 @@ from pushpredict_core.predictors import available_predictors, make_predictor
 from pushpredict_core.predictors.base import Predictor
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
-from pushpredict_ros.model_store import next_generation_index, save_generation
+from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation
 from pushpredict_ros.recorder import dataset_files
 
 
@@ -65,13 +72,17 @@ class Trainer(Node):
         d("bags", [""], "extra bags (or dataset folders) to start from")
         d("predictors", ["KDEF-GA"], "predictors to train (registry names)")
         d("settings", "{}", "JSON {predictor: {setting: value}}")
-        d("object_id", "", "object to model ('' = the most common one)")
+        d("object_id", "", "object to model ('' = every object, one model each plus one over all)")
         d("retrain_every", 5, "new episodes between retrainings")
         d("min_episodes", 2, "episodes needed before the first training")
         d("load_existing", True, "read dataset_dir at start")
         d("notify_predictor", True, "call the predictor's load_model after training")
         d("episode_topic", C.EPISODES, "input topic, PushEpisode")
         g = self.get_parameter
+        try:
+            load_plugins()  # the physics predictor (rig_sim, needs pybullet)
+        except ImportError:
+            pass
         self.predictors = [str(x) for x in g("predictors").value if str(x)]
         if not self.predictors:
             raise ValidationError("parameter predictors: name at least one predictor")
@@ -96,6 +107,7 @@ class Trainer(Node):
         self._lock = threading.Lock()
         self._new = 0
         self._training: threading.Thread | None = None
+        self._busy = False  # a background training runs (guarded by _lock)
         self._train_lock = threading.Lock()
         self.generations_written = 0
         self.last_model = ""
@@ -110,7 +122,9 @@ class Trainer(Node):
             C.EPISODE_QOS,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
-        self.create_service(Retrain, C.RETRAIN, self._on_retrain, callback_group=reentrant)
+        self.create_service(
+            Retrain, C.RETRAIN, self._on_retrain, qos_profile=C.SERVICE_QOS, callback_group=reentrant
+        )
         self.pub_update = self.create_publisher(String, C.MODEL_UPDATE, C.LATCHED_QOS)
         self.load_client = self.create_client(LoadModel, C.LOAD_MODEL, callback_group=reentrant)
         self.get_logger().info(
@@ -152,31 +166,65 @@ class Trainer(Node):
             self._start_training(f"{new} new episodes")
 
     def training_set(self) -> list[Episode]:
-        """Episodes of the object being modelled (``object_id``, else the most common one)."""
+        """Episodes of the objects being modelled (``object_id``, else all)."""
         with self._lock:
             eps = list(self._episodes.values())
-        if not eps:
-            return []
-        obj = self.object_id or Counter(e.object_id for e in eps).most_common(1)[0][0]
-        return [e for e in eps if e.object_id == obj]
+        if self.object_id:
+            return [e for e in eps if e.object_id == self.object_id]
+        return eps
+
+    def training_sets(self, eps: list[Episode]) -> dict[str, list[Episode]]:
+        """Episodes of each model: ``""`` (one object), else per object and ``"all"``.
+
+        Objects with fewer than ``min_episodes`` episodes get no model of their own (the model
+        over all objects answers for them).
+        """
+        counts = Counter(e.object_id for e in eps)
+        if len(counts) <= 1:
+            return {"": eps} if eps else {}
+        sets = {
+            obj: [e for e in eps if e.object_id == obj]
+            for obj, n in sorted(counts.items())
+            if n >= self.min_episodes
+        }
+        sets[ALL_OBJECTS] = eps
+        return sets
 
     # -- training --------------------------------------------------------------------------
-    def _start_training(self, why: str) -> bool:
-        if self._training is not None and self._training.is_alive():
-            return False
+    def _start_training(self, why: str, names: list[str] | None = None) -> bool:
+        """Train in the background unless a training runs (then it trains again when done)."""
         with self._lock:
+            if self._busy:
+                return False
+            self._busy = True
             self._new = 0
         self._training = threading.Thread(
-            target=self._train_logged, args=(why, self.predictors), name="trainer", daemon=True
+            target=self._train_logged,
+            args=(why, names or self.predictors),
+            name="trainer",
+            daemon=True,
         )
         self._training.start()
         return True
 
     def _train_logged(self, why: str, names: list[str]) -> None:
+        """Train, then again while ``retrain_every`` new episodes arrived meanwhile (e.g. a
+        fast replay): the last model always covers the episodes up to the last trigger."""
         try:
-            self.train(names, why=why)
-        except PushPredictError as exc:
-            self.get_logger().error(f"training failed: {exc}")
+            while True:
+                try:
+                    self.train(names, why=why)
+                except PushPredictError as exc:
+                    self.get_logger().error(f"training failed: {exc}")
+                with self._lock:
+                    pending = self._new
+                    if pending < self.retrain_every:
+                        return
+                    self._new = 0
+                why, names = f"{pending} new episodes arrived while training", self.predictors
+        finally:
+            with self._lock:
+                self._busy = False
 
     def train(self, names: list[str], *, why: str = "requested") -> Path:
         """Fit ``names`` on the training set, write a generation, notify the predictor."""
@@ -188,8 +236,10 @@ class Trainer(Node):
                 )
             t0 = time.perf_counter()
             fitted: dict[str, Predictor] = {}
-            for name in names:
-                fitted[name] = make_predictor(name, **self.settings.get(name, {})).fit(eps)
+            for key, subset in self.training_sets(eps).items():
+                for name in names:
+                    model = make_predictor(name, **self.settings.get(name, {})).fit(subset)
+                    fitted[f"{name}@{key}" if key else name] = model
             index = next_generation_index(self.model_dir)
             path = save_generation(
                 self.model_dir,
@@ -200,12 +250,22 @@ class Trainer(Node):
             dt = time.perf_counter() - t0
             self.generations_written += 1
             self.last_model = str(path)
+            objects = dict(sorted(Counter(e.object_id for e in eps).items()))
             self.get_logger().info(
-                f"trained {names} on {len(eps)} episodes ({why}) in {dt:.2f} s -> {path}"
+                f"trained {sorted(fitted)} on {len(eps)} episodes of {objects} ({why}) "
+                f"in {dt:.2f} s -> {path}"
             )
             self.pub_update.publish(
                 String(
-                    data=json.dumps({"path": str(path), "episodes": len(eps), "predictors": names})
+                    data=json.dumps(
+                        {
+                            "path": str(path),
+                            "episodes": len(eps),
+                            "predictors": names,
+                            "models": sorted(fitted),
+                            "objects": objects,
+                        }
+                    )
                 )
             )
             if self.notify:
@@ -218,7 +278,8 @@ class Trainer(Node):
                 "predictor not available: it will load the model when it starts"
             )
             return
-        future = self.load_client.call_async(LoadModel.Request(name=path))
+        # the predictor loads models by name from its model_dir (the same folder)
+        future = self.load_client.call_async(LoadModel.Request(name=Path(path).name))
 
         def done(f: Any) -> None:
             res = f.result()
@@ -243,13 +304,9 @@ class Trainer(Node):
             except PushPredictError as exc:
                 resp.success, resp.message = False, str(exc)
             return resp
-        if self._training is not None and self._training.is_alive():
+        if not self._start_training("requested", names):
             resp.success, resp.message = False, "busy: training already running"
             return resp
-        self._training = threading.Thread(
-            target=self._train_logged, args=("requested", names), daemon=True
-        )
-        self._training.start()
         resp.success, resp.message = True, "training started"
         return resp
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from pushpredict.bags import read_all
 from pushpredict.evaluation import TRUTHS, ground_truth_of, push_scores, rollout_episodes
+from pushpredict.outputs import check_model_output, sigterm_as_interrupt
 from pushpredict.plugins import load_plugins
 from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
 from pushpredict_core.episode import Episode
@@ -104,12 +105,16 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    episodes = read_all(args.data)
+    out = check_model_output(args.out, args.data)  # before any work: never replaces an input
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
     model = make_predictor(args.predictor, **_settings(args))
-    model.fit(episodes)
-    training = episodes_digest(episodes)
-    training["bags"] = [str(b) for b in args.data]
-    save_model(args.out, model, extra={"training": training, "seed": args.seed})
+    episodes = read_all(args.data)
+    with sigterm_as_interrupt():
+        model.fit(episodes)
+        training = episodes_digest(episodes)
+        training["bags"] = [str(b) for b in args.data]
+        save_model(out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
     if hasattr(model, "learned_scales"):
         summary["bandwidths"] = {"mode": getattr(model, "bandwidths", None), "scales": model.learned_scales(),
@@ -130,7 +135,14 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_POINTS = 100_000
+
+
 def _load(args: argparse.Namespace) -> tuple[Predictor, list[Episode], np.random.Generator]:
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
+    if not 1 <= getattr(args, "points", 1) <= MAX_POINTS:
+        raise ValidationError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     model, meta = load_model(args.model)
     episodes = read_all([args.data])
     if not args.allow_other_object:
