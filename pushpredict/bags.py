@@ -396,7 +396,11 @@ def read_all(paths: Sequence[str | Path]) -> list[Episode]:
 
 
 def bag_info(path: str | Path) -> dict[str, Any]:
-    """Summary of a dataset: episodes, objects, steps, rates, duration, topics."""
+    """Summary of a dataset: episodes, objects, kinds, sources, simulation engines, steps, rates, duration, topics.
+
+    ``engines`` counts the simulated episodes per physics engine (``params["engine"]``;
+    ``rig_sim`` episodes without it are PyBullet); real recordings are not counted there.
+    """
     p = Path(path)
     eps = read_episodes(p)
     reader = _open_reader(p)
@@ -409,14 +413,23 @@ def bag_info(path: str | Path) -> dict[str, Any]:
     rates = [e.n_steps / e.duration for e in eps if e.duration > 0]
     objects: dict[str, int] = {}
     kinds: dict[str, int] = {}
+    sources: dict[str, int] = {}
+    engines: dict[str, int] = {}
     for e in eps:
         objects[e.object_id] = objects.get(e.object_id, 0) + 1
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        sources[e.source] = sources.get(e.source, 0) + 1
+        # simulated episodes name their physics engine; rig bags written before it was recorded are PyBullet
+        engine = e.params.get("engine", "pybullet" if e.source == "rig_sim" else None)
+        if engine is not None:
+            engines[str(engine)] = engines.get(str(engine), 0) + 1
     return {
         "path": str(p),
         "episodes": len(eps),
         "objects": objects,
         "kinds": kinds,
+        "sources": sources,
+        "engines": engines,
         "steps": {
             "total": int(sum(steps)),
             "min": min(steps, default=0),

@@ -1,5 +1,7 @@
 """Simulated push datasets: many seeded pushes, in parallel, deterministic for any job count.
 
+The world's engine (``PushOptions.engine``: PyBullet, or MuJoCo via
+:mod:`rig_sim.mujoco_rig`) is recorded in each episode's ``params["engine"]``.
 Push ``i`` of a run with seed ``S`` draws everything (object pose, per-trial
 physics variation, push line, tracker noise, fold angle) from
 ``numpy.random.default_rng(SeedSequence(S).spawn(n)[i])`` and runs in a fresh
@@ -38,6 +40,7 @@ class PushOptions:
     with_images: bool = False
     ground_truth: bool = False
     fold_angle_range: tuple[float, float] | None = None  # degrees, polyflap only
+    engine: str = "pybullet"  # world engine: pybullet or mujoco (rig_sim.mujoco_rig)
 
 
 @dataclass
@@ -120,6 +123,7 @@ def simulate_push(
     world = world if world is not None else load_world()
     opts = options if options is not None else PushOptions()
     check_kind(kind)
+    check_options(opts)
     cfg = _check_object(object_id, world)
     rng = np.random.default_rng(seed)
     shp = shape if shape is not None else cfg.shape
@@ -148,7 +152,14 @@ def simulate_push(
 
         camera = Camera(world.camera)
         visual = marker_visual(shp)
-    with Rig(shp, physics, world=world, mode="arm" if opts.arm else "finger", visual=visual) as rig:
+    rig_ctx: Any
+    if opts.engine == "mujoco":  # same seed stream, scene and recording; only the engine differs
+        from rig_sim.mujoco_rig import MujocoRig
+
+        rig_ctx = MujocoRig(shp, physics, world=world)
+    else:
+        rig_ctx = Rig(shp, physics, world=world, mode="arm" if opts.arm else "finger", visual=visual)
+    with rig_ctx as rig:
         z0 = resting_height(shp) + 0.001
         rig.place_object([xy[0], xy[1], z0], Rotation.from_euler("z", yaw).as_quat())
         rig.settle()
@@ -177,6 +188,7 @@ def simulate_push(
         **push.to_params(),
         "kind": kind,
         "mode": rig.mode,
+        "engine": opts.engine,
         "rate_hz": prot.record_hz,
         "still_s": prot.still,
         "ground_truth": opts.ground_truth,
@@ -219,6 +231,17 @@ def _context() -> Any:
     return mp.get_context("fork" if "fork" in methods else "spawn")
 
 
+def check_options(opts: PushOptions) -> None:
+    """Validate the engine of ``opts`` and what it supports; raises :class:`ValidationError`."""
+    from rig_sim.mujoco_rig import check_engine
+
+    check_engine(opts.engine)
+    if opts.engine == "mujoco" and (opts.arm or opts.with_images):
+        raise ValidationError(
+            "the MuJoCo world has the finger-only mode and no camera: --arm and --with-images need --engine pybullet"
+        )
+
+
 def check_request(
     object_id: str,
     kind: str,
@@ -259,6 +282,7 @@ def iter_pushes(
     world = world if world is not None else load_world()
     opts = options if options is not None else PushOptions()
     check_request(object_id, kind, n, jobs, world, opts.fold_angle_range)
+    check_options(opts)
     seqs = np.random.SeedSequence(seed).spawn(int(n))
     tasks = [(object_id, kind, s, world, opts) for s in seqs]
     if jobs == 1:
@@ -281,6 +305,7 @@ def simulate_pushes(
     ground_truth: bool = False,
     fold_angle_range: tuple[float, float] | None = None,
     progress: bool = False,
+    engine: str = "pybullet",
 ) -> list[Episode]:
     """Simulate ``n`` pushes and return their episodes (identical for any ``jobs``).
 
@@ -296,8 +321,11 @@ def simulate_pushes(
     ground_truth : record exact object poses (no tracker noise).
     fold_angle_range : (A, B) degrees: polyflap fold angle uniform per push (experiment S3).
     progress : show a tqdm progress bar.
+    engine : world engine, ``pybullet`` (default) or ``mujoco`` (:mod:`rig_sim.mujoco_rig`).
     """
-    opts = PushOptions(arm=arm, ground_truth=ground_truth, fold_angle_range=fold_angle_range)
+    opts = PushOptions(
+        arm=arm, ground_truth=ground_truth, fold_angle_range=fold_angle_range, engine=engine
+    )
     it: Any = iter_pushes(object_id, kind, n, seed, world, jobs, opts)
     if progress:
         from tqdm import tqdm

@@ -28,6 +28,9 @@ def run_info(args: argparse.Namespace) -> int:
     print(f"episodes:  {info['episodes']}")
     print("objects:   " + ", ".join(f"{k} ({v})" for k, v in sorted(info["objects"].items())))
     print("kinds:     " + ", ".join(f"{k} ({v})" for k, v in sorted(info["kinds"].items())))
+    print("sources:   " + ", ".join(f"{k} ({v})" for k, v in sorted(info["sources"].items())))
+    if info["engines"]:
+        print("engines:   " + ", ".join(f"{k} ({v})" for k, v in sorted(info["engines"].items())))
     st, rt = info["steps"], info["rate_hz"]
     print(f"steps:     {st['total']} total, {st['min']}..{st['max']} per episode (median {st['median']:g})")
     print(f"rate:      {rt['median']:.2f} Hz (min {rt['min']:.2f}, max {rt['max']:.2f})")

@@ -1,4 +1,4 @@
-"""``pushpredict simulate``: generate a push dataset with the PyBullet rig (rig_sim).
+"""``pushpredict simulate``: generate a push dataset with the rig (rig_sim), in PyBullet or MuJoCo.
 
 Writes the episodes (and optionally joint states and camera frames with
 their CameraInfo) to a rosbag2 file via :mod:`pushpredict.bags`.  The result
@@ -43,6 +43,12 @@ def register(subparsers: Any) -> None:
         default=None,
         help="polyflap fold angle uniform in [A, B] degrees per push (experiment S3)",
     )
+    p.add_argument(
+        "--engine",
+        default="pybullet",
+        help="physics engine of the world: pybullet (default) or mujoco (finger-only, no camera); "
+        "recorded in each episode's params",
+    )
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument(
         "--arm", action="store_true", help="drive the finger with the Katana-like arm (slower)"
@@ -71,10 +77,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValidationError(f"--pushes must be positive, got {args.pushes}")
     if args.jobs <= 0:
         raise ValidationError(f"--jobs must be positive, got {args.jobs}")
+    from rig_sim.mujoco_rig import check_engine  # imports no engine
+
+    check_engine(args.engine)
     world = load_world(args.world)
     from pushpredict.bags import BagWriter
     from rig_sim.arm import JOINT_NAMES
-    from rig_sim.dataset import PushOptions, check_request, iter_pushes
+    from rig_sim.dataset import PushOptions, check_options, check_request, iter_pushes
     fold = tuple(args.fold_angle_range) if args.fold_angle_range is not None else None
     check_request(args.object, args.kind, args.pushes, args.jobs, world, fold)  # type: ignore[arg-type]
     if not args.out.parent.exists():
@@ -83,8 +92,10 @@ def run(args: argparse.Namespace) -> int:
         arm=args.arm,
         with_images=args.with_images,
         ground_truth=args.ground_truth,
-        fold_angle_range=fold,
-    )  # type: ignore[arg-type]
+        fold_angle_range=fold,  # type: ignore[arg-type]
+        engine=args.engine,
+    )
+    check_options(opts)
     results: Any = iter_pushes(
         args.object, args.kind, args.pushes, args.seed, world, args.jobs, opts
     )
