@@ -14,8 +14,10 @@ Contact model (see docs/rig.md, "The MuJoCo world"):
   ``solimp`` impedance) with an *elliptic* friction cone (exact Coulomb
   isotropy; a pyramidal cone makes sliding friction depend on direction) and
   ``impratio`` 10 (stiff friction in the elliptic cone: less creep of a box
-  that should stick), Newton solver, ``implicitfast`` integrator, 480 Hz (a
-  multiple of the 15 Hz record rate).
+  that should stick), Newton solver, ``implicitfast`` integrator, 240 Hz (as
+  PyBullet's rig; 480 Hz changed final box positions by < 1 mm at 0.6x the
+  speed), and 2 no-slip iterations (without them MuJoCo's soft friction lets
+  a resting cylinder creep by centimetres in 10 s).
 - Contacts are explicit ``<pair>`` elements (every geom has ``contype = 0``),
   so each pair gets the friction PyBullet would use: object-table
   ``lateral_friction x table.lateral_friction`` (PyBullet multiplies the two
@@ -27,9 +29,14 @@ Contact model (see docs/rig.md, "The MuJoCo world"):
 - Restitution is not modelled: MuJoCo's contacts are soft and critically
   damped (damping ratio 1), so the world's ``restitution`` keys are accepted
   and ignored (the pushes are quasi-static; PyBullet's values are <= 0.1).
-- The finger is a ``mocap`` body: kinematically driven, no force limit
-  (``finger.max_force`` and ``finger.mass`` do not apply); it penetrates the
-  object only as far as the soft contact allows.
+- The finger (``finger_drive="actuated"``, default) is a sphere of
+  ``finger.mass`` on three slide joints (x, y, z; gravity compensated),
+  each driven by a position servo (``finger_kp``, critically damped) whose
+  force is limited to ``finger.max_force`` per axis: like the PyBullet rig's
+  force-limited constraint, a push that jams the object against the table
+  stalls the finger instead of driving it through the object.
+  ``finger_drive="mocap"`` moves a mocap body kinematically (no force limit:
+  a jammed push then sinks the finger up to centimetres into the object).
 
 Frames: the table frame ``O`` (``z = 0`` the table surface); the object's
 body frame *is* its object frame ``B`` (the inertial frame is given
@@ -63,33 +70,43 @@ _CYL_Z_TO_X = Rotation.from_rotvec([0.0, math.pi / 2, 0.0])  # MuJoCo cylinder a
 class MujocoConfig:
     """MuJoCo settings of the world engine (chosen deliberately; docs/rig.md).
 
-    ``time_step`` s (480 Hz, a multiple of the 15 Hz record rate);
+    ``time_step`` s (240 Hz, a multiple of the 15 Hz record rate);
     ``cone`` ``elliptic`` or ``pyramidal``; ``impratio`` friction-to-normal
     impedance ratio; ``solref`` (time constant s, damping ratio) and
     ``solimp`` (d0, dwidth, width m, midpoint, power) of every contact;
-    ``iterations`` / ``tolerance`` of the Newton solver; ``settle_damping``
+    ``iterations`` / ``tolerance`` of the Newton solver; ``finger_drive``
+    ``actuated`` (force-limited position servos, gain ``finger_kp`` N/m) or
+    ``mocap`` (kinematic); ``settle_damping``
     (1/s) damps the object while it settles before a push, for at most
-    ``settle_max_s`` simulated seconds (a cylinder whose centre of mass is off
-    its axis creeps towards its equilibrium roll for up to about 30 s under
-    MuJoCo's soft rolling friction; PyBullet's rig allows 30 s).
+    ``settle_max_s`` simulated seconds (as PyBullet's rig: 7200 steps at 240 Hz).
+    ``noslip_iterations`` of MuJoCo's no-slip post-solver remove the creep of
+    its soft friction constraints: without them a resting cylinder rolls on
+    at 0.3-0.7 mm/s for tens of seconds (its rolling friction never holds).
     """
 
-    time_step: float = 1.0 / 480.0
+    time_step: float = 1.0 / 240.0
     cone: str = "elliptic"
     impratio: float = 10.0
     solref: tuple[float, float] = (0.01, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     iterations: int = 100
     tolerance: float = 1e-10
+    noslip_iterations: int = 2
     integrator: str = "implicitfast"
+    finger_drive: str = "actuated"
+    finger_kp: float = 2000.0
     settle_damping: float = 0.5
-    settle_max_s: float = 60.0
+    settle_max_s: float = 30.0
 
     def __post_init__(self) -> None:
         if not (self.time_step > 0 and math.isfinite(self.time_step)):
             raise ValidationError(f"mujoco: time_step must be positive, got {self.time_step}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValidationError(f"mujoco: cone '{self.cone}' unknown (elliptic, pyramidal)")
+        if self.finger_drive not in ("actuated", "mocap"):
+            raise ValidationError(f"mujoco: finger_drive '{self.finger_drive}' unknown (actuated, mocap)")
+        if not (self.finger_kp > 0 and math.isfinite(self.finger_kp)):
+            raise ValidationError(f"mujoco: finger_kp must be positive, got {self.finger_kp}")
         if self.solref[0] < 2.0 * self.time_step:
             raise ValidationError(f"mujoco: solref time constant {self.solref[0]} must be >= 2 x time_step")
 
@@ -140,7 +157,7 @@ def _object_geoms(shape: Shape) -> tuple[list[str], list[str]]:
 
 
 def scene_xml(shape: Shape, physics: ObjectPhysics, world: WorldConfig, config: MujocoConfig) -> str:
-    """The MJCF of a rig scene: table plane, object (free joint, true inertia), mocap finger."""
+    """The MJCF of a rig scene: table plane, object (free joint, true inertia), the finger."""
     mp = mass_properties(shape, physics.mass, physics.com_offset)
     geoms, assets = _object_geoms(shape)
     fin = world.finger
@@ -150,6 +167,29 @@ def scene_xml(shape: Shape, physics: ObjectPhysics, world: WorldConfig, config: 
     spin_roll = f"{_f(physics.spinning_friction)} {_f(physics.rolling_friction)} {_f(physics.rolling_friction)}"
     common = f'solref="{_f(config.solref)}" solimp="{_f(config.solimp)}" condim="6" margin="0"'
     pairs = []
+    sphere = f'<geom name="finger" type="sphere" size="{_f(fin.radius)}" mass="{_f(fin.mass)}"/>'
+    if config.finger_drive == "mocap":
+        finger = f'<body name="finger" mocap="true" pos="{_f(PARK)}">{sphere}</body>'
+        actuators = ""
+    else:
+        joints = "".join(
+            f'<joint name="f{a}" type="slide" axis="{ax}"/>'
+            for a, ax in zip("xyz", ("1 0 0", "0 1 0", "0 0 1"), strict=True)
+        )
+        i_sphere = 0.4 * fin.mass * fin.radius**2  # solid sphere
+        inertial = f'<inertial pos="0 0 0" mass="{_f(fin.mass)}" diaginertia="{_f(3 * [i_sphere])}"/>'
+        finger = f'<body name="finger" pos="0 0 0" gravcomp="1">{inertial}{joints}{sphere}</body>'
+        kv = 2.0 * math.sqrt(config.finger_kp * fin.mass)  # critical damping
+        fr = f"{_f(-fin.max_force)} {_f(fin.max_force)}"
+        actuators = (
+            "<actuator>"
+            + "".join(
+                f'<position joint="f{a}" kp="{_f(config.finger_kp)}" kv="{_f(kv)}" '
+                f'forcelimited="true" forcerange="{fr}"/>'
+                for a in "xyz"
+            )
+            + "</actuator>"
+        )
     for i in range(len(geoms)):
         pairs.append(f'<pair geom1="table" geom2="obj{i}" friction="{fr_table} {spin_roll}" {common}/>')
         pairs.append(f'<pair geom1="finger" geom2="obj{i}" friction="{fr_finger} {spin_roll}" {common}/>')
@@ -158,7 +198,7 @@ def scene_xml(shape: Shape, physics: ObjectPhysics, world: WorldConfig, config: 
   <option timestep="{_f(config.time_step)}" gravity="0 0 {_f(-world.physics.gravity)}"
           cone="{config.cone}" impratio="{_f(config.impratio)}" solver="Newton"
           iterations="{config.iterations}" tolerance="{_f(config.tolerance)}"
-          integrator="{config.integrator}"/>
+          integrator="{config.integrator}" noslip_iterations="{config.noslip_iterations}"/>
   <default><geom contype="0" conaffinity="0"/></default>
   <asset>{"".join(assets)}</asset>
   <worldbody>
@@ -169,11 +209,10 @@ def scene_xml(shape: Shape, physics: ObjectPhysics, world: WorldConfig, config: 
                 diaginertia="{_f(mp.principal_moments)}"/>
       {"".join(geoms)}
     </body>
-    <body name="finger" mocap="true" pos="{_f(PARK)}">
-      <geom name="finger" type="sphere" size="{_f(fin.radius)}"/>
-    </body>
+    {finger}
   </worldbody>
   <contact>{"".join(pairs)}</contact>
+  {actuators}
 </mujoco>
 """
 
@@ -224,9 +263,20 @@ class MujocoRig:
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")
         self._qadr = int(m.jnt_qposadr[jnt])
         self._vadr = int(m.jnt_dofadr[jnt])
+        d = self.data
+        if self.config.finger_drive == "mocap":
+            self._finger_now = d.mocap_pos[0]  # (3,) views into MjData
+            self._finger_cmd = d.mocap_pos[0]
+            self._fq: slice | None = None
+        else:
+            fx = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "fx")
+            a, v = int(m.jnt_qposadr[fx]), int(m.jnt_dofadr[fx])
+            self._finger_now = d.qpos[a : a + 3]
+            self._finger_cmd = d.ctrl[0:3]
+            self._fq = slice(v, v + 3)
         self._step_count = 0
         self.set_finger(PARK)
-        mujoco.mj_forward(m, self.data)
+        mujoco.mj_forward(m, d)
 
     # ------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -243,16 +293,20 @@ class MujocoRig:
     # ------------------------------------------------------------ finger
     def finger_pose(self) -> tuple[FloatArray, FloatArray]:
         """Tip-sphere centre ``(3,)`` and orientation ``(4,)`` xyzw, table frame."""
-        return np.array(self.data.mocap_pos[0], dtype=float), np.array([0.0, 0.0, 0.0, 1.0])
+        return np.array(self._finger_now, dtype=float), np.array([0.0, 0.0, 0.0, 1.0])
 
     def set_finger(self, pos: ArrayLike) -> None:
-        """Teleport the finger (tip centre ``(3,)``) and hold it there."""
-        self.data.mocap_pos[0] = np.asarray(pos, dtype=float)
-        self.data.mocap_quat[0] = (1.0, 0.0, 0.0, 0.0)
+        """Teleport the finger (tip centre ``(3,)``) at rest and hold it there."""
+        p = np.asarray(pos, dtype=float)
+        self._finger_now[:] = p
+        self._finger_cmd[:] = p
+        if self._fq is not None:
+            self.data.qvel[self._fq] = 0.0
+        self._mj.mj_forward(self.model, self.data)
 
     def command_finger(self, pos: ArrayLike) -> None:
-        """Move the finger to tip centre ``pos`` ``(3,)`` for the coming step (kinematic drive)."""
-        self.data.mocap_pos[0] = np.asarray(pos, dtype=float)
+        """Command the finger towards tip centre ``pos`` ``(3,)`` for the coming step(s)."""
+        self._finger_cmd[:] = np.asarray(pos, dtype=float)
 
     # ------------------------------------------------------------ object
     def object_pose(self) -> tuple[FloatArray, FloatArray]:
@@ -365,11 +419,11 @@ class MujocoRig:
         targets = finger_target(push, self.dt * np.arange(1, n_phys + 1, dtype=np.float64), cfg)
         m, d = self.model, self.data
         step = self._mj.mj_step
-        mocap = d.mocap_pos
+        cmd_view = self._finger_cmd
         fg = self._finger_geom
         deepest = 0.0
         for i in range(1, n_phys + 1):
-            mocap[0] = targets[i - 1]
+            cmd_view[:] = targets[i - 1]
             step(m, d)
             # contacts: only the finger pairs, read through the array view (no per-contact objects)
             if d.ncon:

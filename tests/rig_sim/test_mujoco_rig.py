@@ -39,7 +39,7 @@ def _check_trial(rec: Recording) -> None:
     assert rec.stamps.shape == (151,)  # 150 steps at 15 Hz over 10 s
     assert rec.object_pos.shape == (151, 3) and rec.object_quat.shape == (151, 4)
     assert rec.penetration.max() < 0.003  # finger never sinks into the object by more than 3 mm
-    np.testing.assert_allclose(rec.finger_pos, rec.commanded, atol=1e-12)  # kinematic drive
+    assert np.linalg.norm(rec.finger_pos - rec.commanded, axis=1).max() < 0.002  # the servo tracks the line
 
 
 def test_scene_has_the_true_inertia_and_com_offset(world):
@@ -51,7 +51,7 @@ def test_scene_has_the_true_inertia_and_com_offset(world):
         np.testing.assert_allclose(rig.model.body_ipos[body], mp.com, atol=1e-12)
         np.testing.assert_allclose(np.sort(rig.model.body_inertia[body]), np.sort(mp.principal_moments), rtol=1e-9)
         assert rig.model.opt.cone == 1  # elliptic
-        assert rig.dt == pytest.approx(1.0 / 480.0)
+        assert rig.dt == pytest.approx(1.0 / 240.0) and rig.model.opt.noslip_iterations == 2
 
 
 def test_box_low_central_push_slides(world):
@@ -125,10 +125,36 @@ def test_same_seed_bit_identical_for_any_jobs_and_differs_from_pybullet(world):
     assert not np.allclose(a[0].object_pos[-1], p[0].object_pos[-1], atol=1e-4)
 
 
-def test_mujoco_push_of_every_object_is_valid(world):
-    for obj in ("box", "polyflap", "cylinder", "double_cylinder"):
-        res = simulate_push(obj, "forward", 3, world, PushOptions(engine="mujoco"))
-        assert res.episode.n_steps == 150 and res.penetration_max < 0.003
+@pytest.mark.parametrize(
+    ("object_id", "kind"),
+    [
+        ("box", "forward"),
+        ("cylinder", "forward"),
+        ("polyflap", "forward"),
+        ("polyflap", "backward"),
+        ("double_cylinder", "forward"),
+        ("polyflap", "down"),
+    ],
+)
+def test_mujoco_episode_protocol_and_no_penetration(world, object_id, kind):
+    res = simulate_push(
+        object_id, kind, 11, world, PushOptions(engine="mujoco", ground_truth=True), keep_recording=True
+    )
+    ep, rec = res.episode, res.recording
+    assert ep.n_steps == 150 and ep.stamps[-1] == pytest.approx(10.0)
+    assert res.penetration_max < 0.003
+    assert np.linalg.norm(rec.commanded[:16] - rec.commanded[0], axis=1).max() == 0.0
+    assert ep.params["engine"] == "mujoco" and ep.params["mode"] == "finger"
+    assert ep.object_pos[0, 2] == pytest.approx(rec.object_pos[0, 2])
+    # the object is at rest during the first still second (no creep of MuJoCo's soft friction)
+    assert np.linalg.norm(rec.object_pos[15] - rec.object_pos[0]) < 1e-4
+
+
+def test_mujoco_noise_is_the_world_noise(world):
+    noisy = simulate_push("box", "forward", 3, world, PushOptions(engine="mujoco")).episode
+    truth = simulate_push("box", "forward", 3, world, PushOptions(engine="mujoco", ground_truth=True)).episode
+    err = noisy.object_pos - truth.object_pos
+    assert 0.001 < err.std() < 0.003  # world noise: 2 mm per axis, as in the PyBullet world
 
 
 def test_settings_and_engine_names_are_checked():
