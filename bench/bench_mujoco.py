@@ -69,7 +69,8 @@ def main() -> None:
             f"mujoco {rate['mujoco']:6.2f} pushes/s/core  ({rate['mujoco'] / rate['pybullet']:.2f} x baseline)"
         )
         print(
-            f"{'':9s} up axis turned > 45 deg: pybullet {tipped['pybullet']:.0%}, mujoco {tipped['mujoco']:.0%} of {args.pushes}; "
+            f"{'':9s} up axis turned > 45 deg: pybullet {tipped['pybullet']:.0%}, "
+            f"mujoco {tipped['mujoco']:.0%} of {args.pushes}; "
             f"median final-position gap {gap * 1e3:.1f} mm; max finger penetration "
             f"pybullet {pen['pybullet'] * 1e3:.1f} mm, mujoco {pen['mujoco'] * 1e3:.1f} mm"
         )

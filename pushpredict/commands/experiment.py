@@ -23,6 +23,12 @@ def register(sub: Any) -> None:
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")
     p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (tcp://host:port)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--world-engine",
+        default="pybullet",
+        help="physics engine simulating every dataset (the reality): pybullet (default) or mujoco; "
+        "the physics baseline stays PyBullet, tuned on the training pushes",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--report-only",
@@ -39,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.jobs < 1:
         raise ValidationError(f"--jobs must be at least 1, got {args.jobs}")
+    from rig_sim.mujoco_rig import check_engine
+
+    check_engine(args.world_engine)
     names = check_names(args.names)
     summary = run_experiments(
         names,
@@ -50,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.json,
         log=(lambda s: None) if args.json else print,
         report_only=args.report_only,
+        world_engine=args.world_engine,
     )
     if args.json:
         print(json.dumps(summary, default=str))

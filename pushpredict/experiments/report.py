@@ -148,7 +148,12 @@ def write_all(
 
     summary: dict[str, Any] = {}
     csv_rows: list[dict[str, Any]] = []
-    md = ["# Experiment results\n", f"Profile `{manifest['profile']['name']}`, seed {manifest['seed']}.\n"]
+    engine = manifest.get("world_engine", "pybullet")
+    md = [
+        "# Experiment results\n",
+        f"Profile `{manifest['profile']['name']}`, seed {manifest['seed']}, "
+        f"simulated world: {engine} (the `physics` baseline is PyBullet).\n",
+    ]
     for exp in exps:
         rows = aggregate(results[exp.name], pool_sizes=exp.real)
         summary[exp.name] = rows

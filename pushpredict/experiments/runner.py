@@ -53,6 +53,7 @@ def ensure_dataset(spec: DataSpec, cache: Path, jobs: int = 1, progress: bool = 
         jobs=jobs,
         fold_angle_range=spec.fold_angle_range,
         progress=progress,
+        engine=spec.engine,
     )
     write_episodes(path, eps)
     return path
@@ -453,8 +454,10 @@ def model_selection(
     scheduler: str | None,
     seed: int,
     progress: bool,
+    engine: str = "pybullet",
 ) -> dict[str, Any]:
-    """Choose each learned variant's meta-parameter once, on a separate hold-out set (box pushes).
+    """Choose each learned variant's meta-parameter once, on a separate hold-out set (box pushes
+    simulated by the world engine ``engine``).
 
     KDE variants choose the bandwidth factor ``H`` from ``prof.h_grid``, LWPR
     variants the initial distance metric ``init_D`` from ``prof.lwpr_grid``, by
@@ -472,7 +475,7 @@ def model_selection(
     if not searched:
         return fixed
     n_train, n_test = prof.holdout_pushes
-    spec = DataSpec("box", "forward", n_train + n_test, seed + 9001)
+    spec = DataSpec("box", "forward", n_train + n_test, seed + 9001, engine=engine)
     path = str(ensure_dataset(spec, cache, jobs=jobs, progress=progress))
     tasks = []
     for v in searched:
@@ -516,22 +519,30 @@ def run(
     progress: bool = True,
     log: Callable[[str], None] = print,
     report_only: bool = False,
+    world_engine: str = "pybullet",
 ) -> dict[str, Any]:
     """Run experiments ``names`` under ``prof`` into ``out``; returns the aggregated results.
+
+    ``world_engine``: the physics engine simulating every dataset (the "reality"): ``pybullet``
+    or ``mujoco``.  The ``physics`` baseline stays PyBullet, tuned on the training pushes.
 
     ``report_only``: compute nothing; write the report of the experiments whose cells are all
     finished in ``out`` (e.g. while a long run is still going) and list the others.
     """
     from pushpredict.experiments import report
     from pushpredict.experiments.spec import build
+    from rig_sim.mujoco_rig import check_engine
 
+    check_engine(world_engine)
     if report_only:
-        return _report_only(names, prof, out, seed=seed, log=log)
+        return _report_only(names, prof, out, seed=seed, log=log, world_engine=world_engine)
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
     cache, cells_dir = out / "cache", out / "cells"
     cells_dir.mkdir(exist_ok=True)
-    exps = [build(n, prof, seed) for n in names]
+    _check_world_engine(out, world_engine)
+    report.write_json(out / "world.json", {"world_engine": world_engine})
+    exps = [build(n, prof, seed, world_engine) for n in names]
     all_variants = {v for e in exps for v in e.variants}
     sel_path = out / "selection.json"
     if sel_path.exists():
@@ -546,13 +557,14 @@ def run(
             scheduler=scheduler,
             seed=seed,
             progress=progress,
+            engine=world_engine,
         )
         report.write_json(sel_path, selection)
     paths: dict[DataSpec, Path] = {}
     for e in exps:
         for spec in (*e.pool, *e.train, *e.test):
             if spec not in paths:
-                log(f"[data] {spec.object_id} {spec.kind} x{spec.pushes} (seed {spec.seed})")
+                log(f"[data] {spec.object_id} {spec.kind} x{spec.pushes} (seed {spec.seed}, {spec.engine})")
                 paths[spec] = ensure_dataset(spec, cache, jobs=jobs, progress=progress)
     results: dict[str, list[dict[str, Any]]] = {}
     for e in exps:
@@ -562,6 +574,7 @@ def run(
         "experiments": list(names),
         "profile": asdict(prof),
         "seed": seed,
+        "world_engine": world_engine,
         "jobs": jobs,
         "scheduler": scheduler,
         "selection": selection,
@@ -573,8 +586,31 @@ def run(
     return summary
 
 
+def _check_world_engine(out: Path, world_engine: str) -> None:
+    """Refuse to mix realities: a run folder holds the cells of one world engine (world.json, else
+    manifest.json; a folder of a run from before the engine was a setting is PyBullet)."""
+    marker, old = out / "world.json", out / "manifest.json"
+    before = None
+    if marker.exists():
+        before = json.loads(marker.read_text()).get("world_engine")
+    elif old.exists():
+        before = json.loads(old.read_text()).get("world_engine", "pybullet")
+    elif (out / "selection.json").exists():
+        before = "pybullet"
+    if before is not None and before != world_engine:
+        raise ValidationError(
+            f"{out}: holds a run on the {before} world; use another --out for --world-engine {world_engine}"
+        )
+
+
 def _report_only(
-    names: Sequence[str], prof: Profile, out: Path, *, seed: int, log: Callable[[str], None]
+    names: Sequence[str],
+    prof: Profile,
+    out: Path,
+    *,
+    seed: int,
+    log: Callable[[str], None],
+    world_engine: str = "pybullet",
 ) -> dict[str, Any]:
     from pushpredict.experiments import report
     from pushpredict.experiments.spec import build
@@ -588,8 +624,9 @@ def _report_only(
     unfinished: list[str] = []
     results: dict[str, list[dict[str, Any]]] = {}
     paths: dict[DataSpec, Path] = {}
+    _check_world_engine(out, world_engine)
     for name in names:
-        e = build(name, prof, seed)
+        e = build(name, prof, seed, world_engine)
         specs = (*e.pool, *e.train, *e.test)
         if not all(dataset_path(s, cache).exists() for s in specs):
             unfinished.append(name)
@@ -614,6 +651,7 @@ def _report_only(
         "report_only": True,
         "profile": asdict(prof),
         "seed": seed,
+        "world_engine": world_engine,
         "selection": selection,
         "datasets": {str(p): asdict(s) for s, p in paths.items()},
         "versions": report.versions(),

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from pushpredict_core.errors import ValidationError
@@ -43,12 +43,24 @@ class DataSpec:
     pushes: int
     seed: int
     fold_angle_range: tuple[float, float] | None = None
+    engine: str = "pybullet"  # the world's physics engine (rig_sim.mujoco_rig.ENGINES)
 
     def key(self) -> str:
+        """Cache key: the settings, the core and rig versions; the engine when it is not PyBullet.
+
+        (PyBullet datasets keep the keys they had before the engine was a setting.)
+        """
         from pushpredict_core import __version__
 
-        text = json.dumps({**asdict(self), "core": __version__, "rig": _rig_version()}, sort_keys=True)
-        return f"{self.object_id}-{self.kind}-{self.pushes}-s{self.seed}-{hashlib.sha1(text.encode()).hexdigest()[:10]}"
+        d = asdict(self)
+        prefix = ""
+        if self.engine == "pybullet":
+            del d["engine"]
+        else:
+            prefix = f"{self.engine}-"
+        text = json.dumps({**d, "core": __version__, "rig": _rig_version()}, sort_keys=True)
+        digest = hashlib.sha1(text.encode()).hexdigest()[:10]
+        return f"{prefix}{self.object_id}-{self.kind}-{self.pushes}-s{self.seed}-{digest}"
 
 
 def _rig_version() -> str:
@@ -182,8 +194,20 @@ def _n(paper: int, prof: Profile) -> int:
     return max(prof.min_pushes, round(paper * prof.scale))
 
 
-def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
-    """The experiment ``name`` under profile ``prof`` (datasets are seeded from ``seed``)."""
+def build(name: str, prof: Profile, seed: int = 0, engine: str = "pybullet") -> Experiment:
+    """The experiment ``name`` under profile ``prof``; its datasets are seeded from ``seed`` and
+    simulated by the world engine ``engine`` (``pybullet`` or ``mujoco``; R1 is real data)."""
+    exp = _build(name, prof, seed)
+    if engine == "pybullet":
+        return exp
+
+    def on(specs: tuple[DataSpec, ...]) -> tuple[DataSpec, ...]:
+        return tuple(replace(s, engine=engine) for s in specs)
+
+    return replace(exp, pool=on(exp.pool), train=on(exp.train), test=on(exp.test))
+
+
+def _build(name: str, prof: Profile, seed: int) -> Experiment:
     lv = tuple(table_variants() if prof.variants_l == "table" else generalisation_variants())
     gv = tuple(generalisation_variants())
     objects = {"L1": "polyflap", "L2": "box", "L3": "cylinder"}
