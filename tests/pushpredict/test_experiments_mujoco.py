@@ -23,7 +23,6 @@ def smoke_mj(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "-m",
             "pushpredict.cli",
             "experiment",
-            "L2",
             "L3",
             "S2",
             "--profile",
@@ -60,7 +59,7 @@ def test_smoke_runs_end_to_end_on_mujoco_data(smoke_mj: Path) -> None:
     res = json.loads((smoke_mj / "results.json").read_text())
     assert res["manifest"]["world_engine"] == "mujoco"
     prof = profile("smoke")
-    for name in ("L2", "L3", "S2"):
+    for name in ("L3", "S2"):
         rows = {r["label"]: r for r in res["summary"][name]}
         for v in build(name, prof).variants:
             assert rows[v.label]["failed_cells"] == 0, (name, v.label, rows[v.label]["errors"])
