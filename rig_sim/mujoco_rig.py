@@ -14,9 +14,11 @@ Contact model (see docs/rig.md, "The MuJoCo world"):
   ``solimp`` impedance) with an *elliptic* friction cone (exact Coulomb
   isotropy; a pyramidal cone makes sliding friction depend on direction) and
   ``impratio`` 10 (stiff friction in the elliptic cone: less creep of a box
-  that should stick), Newton solver, ``implicitfast`` integrator, 240 Hz (as
-  PyBullet's rig; 480 Hz changed final box positions by < 1 mm at 0.6x the
-  speed), and 2 no-slip iterations (without them MuJoCo's soft friction lets
+  that should stick), Newton solver, ``implicitfast`` integrator, 480 Hz with
+  a contact time constant of 5 ms (at 240 Hz the shortest allowed, 10 ms, let
+  a finger wedged in the double cylinder's groove sink up to 9 mm into it;
+  at 480 Hz and 5 ms the deepest in 60 random pushes per object is about
+  2 mm), and 2 no-slip iterations (without them MuJoCo's soft friction lets
   a resting cylinder creep by centimetres in 10 s).
 - Contacts are explicit ``<pair>`` elements (every geom has ``contype = 0``),
   so each pair gets the friction PyBullet would use: object-table
@@ -70,7 +72,7 @@ _CYL_Z_TO_X = Rotation.from_rotvec([0.0, math.pi / 2, 0.0])  # MuJoCo cylinder a
 class MujocoConfig:
     """MuJoCo settings of the world engine (chosen deliberately; docs/rig.md).
 
-    ``time_step`` s (240 Hz, a multiple of the 15 Hz record rate);
+    ``time_step`` s (480 Hz, a multiple of the 15 Hz record rate);
     ``cone`` ``elliptic`` or ``pyramidal``; ``impratio`` friction-to-normal
     impedance ratio; ``solref`` (time constant s, damping ratio) and
     ``solimp`` (d0, dwidth, width m, midpoint, power) of every contact;
@@ -84,10 +86,10 @@ class MujocoConfig:
     at 0.3-0.7 mm/s for tens of seconds (its rolling friction never holds).
     """
 
-    time_step: float = 1.0 / 240.0
+    time_step: float = 1.0 / 480.0
     cone: str = "elliptic"
     impratio: float = 10.0
-    solref: tuple[float, float] = (0.01, 1.0)
+    solref: tuple[float, float] = (0.005, 1.0)
     solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
     iterations: int = 100
     tolerance: float = 1e-10

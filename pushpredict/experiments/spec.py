@@ -52,15 +52,23 @@ class DataSpec:
         """
         from pushpredict_core import __version__
 
-        d = asdict(self)
+        d: dict[str, Any] = asdict(self)
         prefix = ""
         if self.engine == "pybullet":
             del d["engine"]
         else:
             prefix = f"{self.engine}-"
+            d["engine_settings"] = _engine_settings(self.engine)
         text = json.dumps({**d, "core": __version__, "rig": _rig_version()}, sort_keys=True)
         digest = hashlib.sha1(text.encode()).hexdigest()[:10]
         return f"{prefix}{self.object_id}-{self.kind}-{self.pushes}-s{self.seed}-{digest}"
+
+
+def _engine_settings(engine: str) -> dict[str, Any]:
+    """The world engine's own settings (MuJoCo's cone, solver, rate...), so caches follow them."""
+    from rig_sim.mujoco_rig import MujocoConfig
+
+    return asdict(MujocoConfig()) if engine == "mujoco" else {}
 
 
 def _rig_version() -> str:

@@ -51,7 +51,7 @@ def test_scene_has_the_true_inertia_and_com_offset(world):
         np.testing.assert_allclose(rig.model.body_ipos[body], mp.com, atol=1e-12)
         np.testing.assert_allclose(np.sort(rig.model.body_inertia[body]), np.sort(mp.principal_moments), rtol=1e-9)
         assert rig.model.opt.cone == 1  # elliptic
-        assert rig.dt == pytest.approx(1.0 / 240.0) and rig.model.opt.noslip_iterations == 2
+        assert rig.dt == pytest.approx(1.0 / 480.0) and rig.model.opt.noslip_iterations == 2
 
 
 def test_box_low_central_push_slides(world):
@@ -230,3 +230,11 @@ def test_cli_bad_world_value_with_mujoco_exits_2(tmp_path, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "objects.box.physics.mass must be > 0" in err[0]
+
+
+def test_finger_wedged_in_the_double_cylinder_groove_stays_within_3mm(world):
+    # push 57 of seed 0 drives the finger into the groove between the two cylinders; with a
+    # 10 ms contact time constant at 240 Hz it sank 9 mm into the object
+    seq = np.random.SeedSequence(0).spawn(60)[57]
+    res = simulate_push("double_cylinder", "forward", seq, world, PushOptions(engine="mujoco", ground_truth=True))
+    assert res.penetration_max < 0.003
