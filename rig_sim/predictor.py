@@ -15,7 +15,7 @@ import hashlib
 import itertools
 import json
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
@@ -28,7 +28,7 @@ from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.base import Predictor, register
 from pushpredict_core.rollout import check_rollout_inputs
 from rig_sim.replay import replay
-from rig_sim.world import OBJECT_IDS, ObjectPhysics, load_world
+from rig_sim.world import OBJECT_IDS, ObjectPhysics, WorldConfig, load_world
 
 FloatArray = NDArray[np.float64]
 
@@ -61,16 +61,48 @@ _REPLAYS: dict[str, tuple[FloatArray, FloatArray]] = {}
 _REPLAYS_MAX = 20_000  # about 150 x 7 floats each: under 200 MB
 
 
-def _memo_replay(ep: Episode, phys: ObjectPhysics, rate_hz: float) -> tuple[FloatArray, FloatArray]:
+def is_planar(episodes: Sequence[Episode], tol: float = 1e-6) -> bool:
+    """True when every episode moves in the table plane exactly (constant height, no roll or pitch):
+    planar recordings such as the MIT pushes, whose objects start at rest on the table."""
+    for ep in episodes:
+        if np.ptp(ep.object_pos[:, 2]) > tol or np.abs(ep.object_quat[:, :2]).max() > tol:
+            return False
+    return True
+
+
+def _replay_world(finger_radius: float | None) -> WorldConfig:
+    """The default world with the finger radius of the data (e.g. the MIT pusher's 4.7 mm; None: the rig's)."""
+    world = load_world()
+    if finger_radius is None or finger_radius == world.finger.radius:
+        return world
+    return replace(world, finger=replace(world.finger, radius=finger_radius))
+
+
+def _memo_replay(
+    ep: Episode, phys: ObjectPhysics, rate_hz: float, *, finger_radius: float | None = None, settle: bool = True
+) -> tuple[FloatArray, FloatArray]:
     """:func:`rig_sim.replay.replay` of ``ep``'s finger trajectory, memoised on its inputs."""
     h = hashlib.sha1()
     for a in (ep.finger_pos, ep.object_pos[0], ep.object_quat[0]):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
-    h.update(json.dumps([ep.shape.to_dict(), asdict(phys), rate_hz], sort_keys=True, default=str).encode())
+    h.update(
+        json.dumps(
+            [ep.shape.to_dict(), asdict(phys), rate_hz, finger_radius, settle], sort_keys=True, default=str
+        ).encode()
+    )
     key = h.hexdigest()
     hit = _REPLAYS.get(key)
     if hit is None:
-        pos, quat = replay(ep.shape, ep.finger_pos, ep.object_pos[0], ep.object_quat[0], phys, rate_hz=rate_hz)
+        pos, quat = replay(
+            ep.shape,
+            ep.finger_pos,
+            ep.object_pos[0],
+            ep.object_quat[0],
+            phys,
+            rate_hz=rate_hz,
+            world=_replay_world(finger_radius),
+            settle=settle,
+        )
         if len(_REPLAYS) >= _REPLAYS_MAX:
             _REPLAYS.clear()
         hit = _REPLAYS[key] = (pos, quat)
@@ -143,6 +175,10 @@ class PhysicsPredictor(Predictor):
     def _fit(self, episodes: list[Episode]) -> None:
         grid = self.search_grid()
         tune = episodes[: self.tune_episodes]
+        # the finger of the data (episode params; the rig's default otherwise), and no settling
+        # phase for planar data: a real pusher starts touching the object, which rests on the table
+        self.finger_radius_ = float(episodes[0].params.get("finger_radius", load_world().finger.radius))
+        self.settle_ = not is_planar(episodes)
         rng = np.random.default_rng(self.seed)
         best: tuple[float, dict[str, float]] | None = None
         scores = []
@@ -151,7 +187,9 @@ class PhysicsPredictor(Predictor):
             errs = []
             for ep in tune:
                 phys = self._nominal(ep.object_id, values)
-                pos, quat = _memo_replay(ep, phys, self.rate_hz)
+                pos, quat = _memo_replay(
+                    ep, phys, self.rate_hz, finger_radius=self.finger_radius_, settle=self.settle_
+                )
                 pts = ep.shape.sample_points(100, rng=rng)
                 e, r = step_errors(ep.object_pos, ep.object_quat, pos, quat, pts)
                 v = push_errors(e, r).e_av_norm
@@ -181,8 +219,11 @@ class PhysicsPredictor(Predictor):
         k, t1 = fp.shape[:2]
         pos, quat = np.empty((k, t1, 3)), np.empty((k, t1, 4))
         phys = self._nominal(self.object_id_, self.tuned_)
+        world = _replay_world(self.finger_radius_)
         for i in range(k):
-            pos[i], quat[i] = replay(self.shape_, fp[i], op[i], oq[i], phys, rate_hz=self.rate_hz)
+            pos[i], quat[i] = replay(
+                self.shape_, fp[i], op[i], oq[i], phys, rate_hz=self.rate_hz, world=world, settle=self.settle_
+            )
         return pos, quat, np.ones((k, t1))
 
     def step(self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator) -> tuple[Pose, FloatArray]:
@@ -199,6 +240,8 @@ class PhysicsPredictor(Predictor):
             "tuned": self.tuned_,
             "tuning_score": self.tuning_score_,
             "grid_size": self.grid_size_,
+            "finger_radius": self.finger_radius_,
+            "settle": self.settle_,
         }
 
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
@@ -208,3 +251,6 @@ class PhysicsPredictor(Predictor):
             raise ValidationError(f"physics: saved state lacks tuned parameters ({exc})") from exc
         self.tuning_score_ = float(extra.get("tuning_score", float("nan")))
         self.grid_size_ = int(extra.get("grid_size", 0))
+        # models saved before these were recorded replayed with the rig's finger and settled
+        self.finger_radius_ = float(extra.get("finger_radius", load_world().finger.radius))
+        self.settle_ = bool(extra.get("settle", True))

@@ -99,3 +99,25 @@ def test_tuning_replays_are_memoised_and_unchanged(
     fresh = real(ep.shape, ep.finger_pos, ep.object_pos[0], ep.object_quat[0], phys, rate_hz=c.rate_hz)
     np.testing.assert_array_equal(memo[0], fresh[0])
     np.testing.assert_array_equal(memo[1], fresh[1])
+
+
+def test_real_planar_pushes_replay_with_their_pusher_and_no_settling() -> None:
+    """The MIT pushes: ellip3 pushes 14 and 15 start with the pusher touching the object; replayed
+    with the rig's 15 mm finger and a settling phase the mesh 'did not settle within 7200 steps'."""
+    from pathlib import Path
+
+    from pushpredict.bags import read_episodes
+    from pushpredict.evaluation import evaluate
+
+    eps = read_episodes(Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap")
+    ellip3 = [e for e in eps if e.object_id == "ellip3"]
+    rect1 = [e for e in eps if e.object_id == "rect1"]
+    assert rig_sim.predictor.is_planar(ellip3) and not rig_sim.predictor.is_planar(
+        simulate_pushes("box", "forward", 1, seed=5)
+    )
+    m = make_predictor("physics", grid="smoke", tune_episodes=2).fit(ellip3[1:3])
+    assert m.finger_radius_ == pytest.approx(0.0047) and m.settle_ is False
+    res = evaluate(m, rect1[:2])  # another shape, as `pushpredict evaluate --allow-other-object`
+    assert np.isfinite(res.E_av_norm) and res.E_av < 0.05
+    m2 = get_predictor_class("physics").from_state(*m.get_state())
+    assert m2.finger_radius_ == m.finger_radius_ and m2.settle_ is False
