@@ -53,6 +53,12 @@ def register(sub: Any) -> None:
         help="address of a Dask distributed scheduler (tcp://host:port; must be reachable at start)",
     )
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--world-engine",
+        default="pybullet",
+        help="physics engine simulating every dataset (the reality): pybullet (default) or mujoco; "
+        "the physics baseline stays PyBullet, tuned on the training pushes",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--report-only",
@@ -71,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValidationError(f"--jobs must be in 1..{MAX_JOBS}, got {args.jobs}")
     if not 0 <= args.seed < 2**63:
         raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
+    from rig_sim.mujoco_rig import check_engine
+
+    check_engine(args.world_engine)
     names = check_names(args.names)
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
@@ -91,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.json,
             log=(lambda s: None) if args.json else print,
             report_only=args.report_only,
+            world_engine=args.world_engine,
         )
     if args.json:
         print(json.dumps(summary, default=str))

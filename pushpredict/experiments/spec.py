@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from pushpredict_core.errors import ValidationError
@@ -43,12 +43,32 @@ class DataSpec:
     pushes: int
     seed: int
     fold_angle_range: tuple[float, float] | None = None
+    engine: str = "pybullet"  # the world's physics engine (rig_sim.mujoco_rig.ENGINES)
 
     def key(self) -> str:
+        """Cache key: the settings, the core and rig versions; the engine when it is not PyBullet.
+
+        (PyBullet datasets keep the keys they had before the engine was a setting.)
+        """
         from pushpredict_core import __version__
 
-        text = json.dumps({**asdict(self), "core": __version__, "rig": _rig_version()}, sort_keys=True)
-        return f"{self.object_id}-{self.kind}-{self.pushes}-s{self.seed}-{hashlib.sha1(text.encode()).hexdigest()[:10]}"
+        d: dict[str, Any] = asdict(self)
+        prefix = ""
+        if self.engine == "pybullet":
+            del d["engine"]
+        else:
+            prefix = f"{self.engine}-"
+            d["engine_settings"] = _engine_settings(self.engine)
+        text = json.dumps({**d, "core": __version__, "rig": _rig_version()}, sort_keys=True)
+        digest = hashlib.sha1(text.encode()).hexdigest()[:10]
+        return f"{prefix}{self.object_id}-{self.kind}-{self.pushes}-s{self.seed}-{digest}"
+
+
+def _engine_settings(engine: str) -> dict[str, Any]:
+    """The world engine's own settings (MuJoCo's cone, solver, rate...), so caches follow them."""
+    from rig_sim.mujoco_rig import MujocoConfig
+
+    return asdict(MujocoConfig()) if engine == "mujoco" else {}
 
 
 def _rig_version() -> str:
@@ -215,19 +235,32 @@ class Experiment:
     train_key: str | None = None
 
 
-def bandwidth_spec(key: str, prof: Profile, seed: int) -> DataSpec:
-    """The hold-out dataset on which the LB+C bandwidths of training pushes ``key`` are chosen."""
+def bandwidth_spec(key: str, prof: Profile, seed: int, engine: str = "pybullet") -> DataSpec:
+    """The hold-out dataset on which the LB+C bandwidths of training pushes ``key`` are chosen
+    (simulated by the run's world engine)."""
     obj, kind = key.split("-", 1)
     fold = (60.0, 120.0) if kind == "down" else None
-    return DataSpec(obj, kind, max(2, prof.bandwidth_pushes), seed + 9100 + sum(map(ord, key)), fold)
+    return DataSpec(obj, kind, max(2, prof.bandwidth_pushes), seed + 9100 + sum(map(ord, key)), fold, engine=engine)
 
 
 def _n(paper: int, prof: Profile) -> int:
     return max(prof.min_pushes, round(paper * prof.scale))
 
 
-def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
-    """The experiment ``name`` under profile ``prof`` (datasets are seeded from ``seed``)."""
+def build(name: str, prof: Profile, seed: int = 0, engine: str = "pybullet") -> Experiment:
+    """The experiment ``name`` under profile ``prof``; its datasets are seeded from ``seed`` and
+    simulated by the world engine ``engine`` (``pybullet`` or ``mujoco``; R1 is real data)."""
+    exp = _build(name, prof, seed)
+    if engine == "pybullet":
+        return exp
+
+    def on(specs: tuple[DataSpec, ...]) -> tuple[DataSpec, ...]:
+        return tuple(replace(s, engine=engine) for s in specs)
+
+    return replace(exp, pool=on(exp.pool), train=on(exp.train), test=on(exp.test))
+
+
+def _build(name: str, prof: Profile, seed: int) -> Experiment:
     lv = tuple(table_variants() if prof.variants_l == "table" else generalisation_variants())
     gv = tuple(generalisation_variants())
     objects = {"L1": "polyflap", "L2": "box", "L3": "cylinder"}
