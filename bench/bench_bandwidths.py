@@ -6,7 +6,7 @@ Data: ``--pushes`` (default 700) synthetic sliding-block pushes of 150 steps
 Prints, measured in one run on this machine:
 
 - the fit time of KDEF-GA quat with learned bandwidths (the selection's default settings:
-  at most 80 one-step evaluations on 400 held-out steps, then the rollout stage on 24
+  at most 80 one-step evaluations on 600 held-out steps, then the rollout stage on 24
   held-out pushes, time limit 120 s), beside the paper variant's fit (rule of thumb) as the
   baseline, and how the search ended;
 - one 150-step rollout of 16 pushes with and without the contact constraint (median of

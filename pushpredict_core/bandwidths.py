@@ -102,7 +102,7 @@ class SelectionSettings:
     """
 
     holdout: float = 0.1
-    max_steps: int = 400
+    max_steps: int = 600
     budget_s: float = 120.0
     seed: int = 0
     rollout_pushes: int = 24

@@ -130,6 +130,7 @@ class _KernelPredictor(Predictor):
         selection_budget: float = 120.0,
         selection_holdout: float = 0.1,
         selection_steps: int = 600,
+        selection_evaluations: int = 80,
         contact_constraint: bool = True,
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
@@ -154,6 +155,7 @@ class _KernelPredictor(Predictor):
         self.selection_budget = selection_budget
         self.selection_holdout = selection_holdout
         self.selection_steps = selection_steps
+        self.selection_evaluations = selection_evaluations
         self.contact_constraint = contact_constraint
         self.contact_tolerance = contact_tolerance
         self.support_gap = support_gap
@@ -192,7 +194,7 @@ class _KernelPredictor(Predictor):
     @property
     def selection_settings(self) -> SelectionSettings:
         return SelectionSettings(holdout=self.selection_holdout, max_steps=self.selection_steps,
-                                 budget_s=self.selection_budget)
+                                 budget_s=self.selection_budget, max_evaluations=self.selection_evaluations)
 
     @property
     def de_settings(self) -> DESettings:
