@@ -266,8 +266,8 @@ def _build(name: str, prof: Profile, seed: int) -> Experiment:
             ),  # degrees
         )
     if name == "R1":
-        kde = tuple(v for v in gv if v.name != "physics")
-        return Experiment("R1", "real MIT MCube pushes, per shape", kde, real=True)
+        # physics replays the recorded pusher (its 4.7 mm radius) in PyBullet, tuned per training fold
+        return Experiment("R1", "real MIT MCube pushes, per shape", gv, real=True)
     raise ValidationError(f"unknown experiment '{name}' (expected one of {', '.join(EXPERIMENTS)} or all)")
 
 

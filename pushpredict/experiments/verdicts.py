@@ -12,7 +12,8 @@ favours the learners; the verdicts say so rather than correct for it.
 
 - H1, per L experiment: learner against ``physics``; supported if better in
   at least two of the three.
-- R1 (not one of the paper's): learner against ``static`` on the real MIT pushes.
+- R1 (not one of the paper's): learner against ``static`` on the real MIT pushes; ``H1-real``: learner against
+  ``physics`` there (H1 on real data).
 - H2 (A) and H3 (each of S1-S3): learner against ``static`` (it predicts
   something useful on the new action or shape) and against ``physics``;
   supported where it is better than ``static`` and not worse than ``physics``
@@ -114,9 +115,14 @@ def verdicts(summary: Mapping[str, Sequence[Mapping[str, Any]]],
         out["H3"] = {"experiments": h3, "supported": n >= 2,
                      "rule": "learner better than static and not worse than physics in >= 2 of S1-S3"}
     if "R1" in summary:
+        has_physics = any(r["label"] == "physics" for r in summary["R1"])
         r = {"R1": _compare(summary["R1"], cells["R1"], ("static",), all_sizes=True)}
         out["R1"] = {"experiments": r, "supported": r["R1"]["static"]["outcome"] == "better",
                      "rule": "learner better than static on the real MIT pushes"}
+        if has_physics:  # H1 on real data: the tuned PyBullet replay of the MIT pushes
+            p = {"R1": _compare(summary["R1"], cells["R1"], ("physics",), all_sizes=True)}
+            out["H1-real"] = {"experiments": p, "supported": p["R1"]["physics"]["outcome"] == "better",
+                              "rule": "learner better than the tuned physics engine on the real MIT pushes"}
     return out
 
 
@@ -130,7 +136,8 @@ def _line(c: Mapping[str, Any]) -> str:
 def markdown(v: Mapping[str, Any]) -> str:
     """The verdicts as a markdown table."""
     names = {"H1": "H1: learning beats a tuned physics engine", "H2": "H2: generalisation to new actions (A)",
-             "H3": "H3: generalisation to new shapes (S1-S3)", "R1": "(real data, R1) learning predicts real pushes"}
+             "H3": "H3: generalisation to new shapes (S1-S3)", "R1": "(real data, R1) learning predicts real pushes",
+             "H1-real": "H1 on real data (R1): learning beats a tuned physics engine"}
     lines = ["| hypothesis | verdict | the numbers (E_av^norm, largest training size) |", "|---|---|---|"]
     for h, title in names.items():
         if h not in v:
