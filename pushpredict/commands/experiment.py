@@ -13,11 +13,11 @@ from pushpredict_core.errors import ValidationError
 def register(sub: Any) -> None:
     p = sub.add_parser(
         "experiment",
-        help="repeat the paper's experiments (L1-L3, A, S1-S3, R1) with cross-validation",
+        help="repeat the paper's experiments (L1-L3, A, S1-S3) and the real-data R1, R2 with cross-validation",
         description="Run experiments into DIR: results.csv/json, tables.md, plots/, filmstrips/, manifest.json. "
         "An interrupted run resumes from its finished cells.",
     )
-    p.add_argument("names", nargs="+", metavar="NAME", help="L1 L2 L3 A S1 S2 S3 R1 or all")
+    p.add_argument("names", nargs="+", metavar="NAME", help="L1 L2 L3 A S1 S2 S3 R1 R2 or all")
     p.add_argument("--profile", default="quick", choices=("smoke", "quick", "full"))
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--jobs", type=int, default=1, help="local worker processes (default 1)")

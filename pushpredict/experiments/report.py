@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.experiments.paper import INFO_TABLES, L_TABLES
-from pushpredict.experiments.spec import Experiment
+from pushpredict.experiments.spec import LEARNED_SUFFIX, Experiment
 
 MEASURES = ("e_av_norm", "e_f_norm", "e_av", "e_f")
 COLUMN = {"e_av_norm": "E_av_norm", "e_f_norm": "E_f_norm", "e_av": "E_av", "e_f": "E_f"}
@@ -94,6 +94,19 @@ def aggregate(results: Sequence[Mapping[str, Any]], *, pool_sizes: bool = False)
     return rows
 
 
+def aggregate_held_out(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """R2: one row per held-out shape and label (``held_out`` names the shape), then one row per
+    label pooled over every held-out shape (``held_out`` = ``all``)."""
+    rows: list[dict[str, Any]] = []
+    for shape in sorted({str(r["held_out"]) for r in results}):
+        rows += [
+            {**row, "held_out": shape}
+            for row in aggregate([r for r in results if r["held_out"] == shape], pool_sizes=True)
+        ]
+    rows += [{**row, "held_out": "all"} for row in aggregate(results, pool_sizes=True)]
+    return rows
+
+
 def ground_truth(cells: Sequence[Mapping[str, Any]]) -> str:
     """What the cells' pushes were scored against: ``exact``, ``observed`` or ``mixed``.
 
@@ -125,6 +138,32 @@ def size_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], measure: str)
     return "\n".join(lines) + "\n"
 
 
+def held_out_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]]) -> str:
+    """R2, one held-out shape: every variant's errors and its paired difference from ``static``
+    (``E_av^norm`` per push, variant minus static, mean ± standard error)."""
+    from pushpredict.experiments.verdicts import paired
+
+    by = {r["label"]: r for r in rows}
+    lines = ["| Predictor | E_av_norm | E_f_norm | E_av_norm − static (paired) |", "|---|---|---|---|"]
+    for v in exp.variants:
+        if v.label not in by:
+            lines.append(f"| {v.label} | – | – | – |")
+            continue
+        r = by[v.label]
+        diff = "" if v.label == "static" else _diff(paired(cells, v.label, "static", None))
+        lines.append(
+            f"| {v.label} | {fmt(r['E_av_norm'], r['E_av_norm_se'])} | "
+            f"{fmt(r['E_f_norm'], r['E_f_norm_se'])} | {diff} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _diff(c: Mapping[str, Any]) -> str:
+    if not c.get("n"):
+        return "n/a"
+    return f"{c['diff']:+.3f}±{c['se']:.3f} ({c['outcome']})"
+
+
 def info_level(label: str) -> tuple[str, str] | None:
     name = label.split()[0]
     for fam in ("KDEF", "KDE", "LWPR"):
@@ -134,23 +173,34 @@ def info_level(label: str) -> tuple[str, str] | None:
 
 
 def info_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], measure: str) -> str:
-    """Rows: methods; columns: information used (Tables IX-XVI); baselines below."""
+    """Rows: methods; columns: information used (Tables IX-XVI); this project's LB+C variants
+    (in their information column) and the baselines below."""
     by = {r["label"]: r for r in rows}
     ref = INFO_TABLES.get(exp.name, {}) if measure == "E_av_norm" else {}
     lines = ["| Predictor | Global (G) | G & Agent (A) | G & A & Env |", "|---|---|---|---|"]
+    levels = ("G", "GA", "GAE")
     for fam in ("KDEF", "LWPR", "KDE"):
         cells = []
-        for lv in ("G", "GA", "GAE"):
-            hit = [r for lb, r in by.items() if info_level(lb) == (fam, lv)]
+        for lv in levels:
+            hit = [r for lb, r in by.items() if info_level(lb) == (fam, lv) and not _learned(lb)]
             txt = fmt(hit[0][measure], hit[0][measure + "_se"]) if hit else "n/a"
             if (fam, lv) in ref:
                 txt += f" (paper {ref[(fam, lv)]:.3f})"
             cells.append(txt)
         lines.append(f"| {fam} | " + " | ".join(cells) + " |")
+    for lb, r in by.items():
+        level = info_level(lb)
+        if _learned(lb) and level is not None and level[1] in levels:
+            cells = ["" if lv != level[1] else fmt(r[measure], r[measure + "_se"]) for lv in levels]
+            lines.append(f"| {lb} | " + " | ".join(cells) + " |")
     for base in ("physics", "static", "attached"):
         if base in by:
             lines.append(f"| {base} | | | {fmt(by[base][measure], by[base][measure + '_se'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _learned(label: str) -> bool:
+    return label.endswith(f" {LEARNED_SUFFIX}")
 
 
 def write_all(
@@ -162,13 +212,20 @@ def write_all(
     csv_rows: list[dict[str, Any]] = []
     md = ["# Experiment results\n", f"Profile `{manifest['profile']['name']}`, seed {manifest['seed']}.\n"]
     for exp in exps:
-        rows = aggregate(results[exp.name], pool_sizes=exp.real)
+        rows = (
+            aggregate_held_out(results[exp.name])
+            if exp.leave_one_shape_out
+            else aggregate(results[exp.name], pool_sizes=exp.real)
+        )
         summary[exp.name] = rows
         for r in rows:
             csv_rows.append({"experiment": exp.name, **{k: v for k, v in r.items() if k not in ("errors", "sizes")}})
         md.append(f"\n## {exp.name}: {exp.title}\n")
         truths = sorted({r["ground_truth"] for r in rows} - {"none"})
         md.append(f"\nGround truth: {', '.join(truths) or 'none'} object poses (models train on observed poses).\n")
+        if exp.leave_one_shape_out:
+            md.append(_held_out_section(exp, rows, results[exp.name]))
+            rows = [r for r in rows if r["held_out"] == "all"]  # the plots pool the held-out shapes
         for measure, title in (("E_av_norm", "normalised average error"), ("E_f_norm", "normalised final error")):
             table = (
                 size_table(exp, rows, measure)
@@ -189,13 +246,30 @@ def write_all(
     write_json(out / "results.json", {"summary": summary, "verdicts": verdict, "manifest": manifest})
     buf = io.StringIO()
     if csv_rows:
-        w = csv.DictWriter(buf, fieldnames=list(csv_rows[0].keys()))
+        fields = list(dict.fromkeys(k for r in csv_rows for k in r))  # R2's rows add ``held_out``
+        w = csv.DictWriter(buf, fieldnames=fields)
         w.writeheader()
         w.writerows(csv_rows)
     write_text(out / "results.csv", buf.getvalue())
     write_text(out / "tables.md", "".join(md))
     write_json(out / "manifest.json", manifest)
     return summary
+
+
+def _held_out_section(exp: Experiment, rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]]) -> str:
+    """R2: a table per held-out shape (the model trained on the other shapes); the pooled tables follow."""
+    parts = []
+    for shape in sorted({str(r["held_out"]) for r in rows} - {"all"}):
+        mine = [r for r in rows if r["held_out"] == shape]
+        n_train = max(int(r["size"]) for r in mine)
+        n_test = max(int(r["pushes"]) for r in mine)
+        parts.append(
+            f"\n**held out: {shape}** (trained on the other shapes' {n_train} pushes, tested on "
+            f"{n_test} pushes of {shape}; mean ± standard error over pushes)\n\n"
+            + held_out_table(exp, mine, [c for c in cells if c["held_out"] == shape])
+        )
+    parts.append("\n**all held-out shapes pooled**\n")
+    return "".join(parts)
 
 
 def _plots(

@@ -180,6 +180,8 @@ def _cell_head(task: dict[str, Any], n_train: int) -> dict[str, Any]:
     result: dict[str, Any] = {k: task[k] for k in ("experiment", "size", "fold", "settings")}
     n_test = sum(len(idx) for _p, idx in task["test"])
     result.update({"predictor": v.name, "param": v.param, "label": v.label, "n_train": n_train, "n_test": n_test})
+    if "held_out" in task:  # R2: the shape left out of the training set
+        result["held_out"] = task["held_out"]
     return result
 
 
@@ -339,6 +341,17 @@ def plan_cells(
         by_obj: dict[str, list[int]] = {}
         for i, e in enumerate(eps):
             by_obj.setdefault(e.object_id, []).append(i)
+        if exp.leave_one_shape_out:
+            # one model of the other shapes per held-out shape (a model of several objects, as S2),
+            # applied to the held-out shape (``for_shape``) on at most test_per_fold * folds of its pushes
+            for f, (obj, idx) in enumerate(sorted(by_obj.items())):
+                train_i = [i for i in range(len(eps)) if eps[i].object_id != obj]
+                test_i = idx[: prof.test_per_fold * prof.folds]
+                for v in exp.variants:
+                    add(v, len(train_i), f, [(str(SHIPPED_MIT), train_i)], [(str(SHIPPED_MIT), test_i)],
+                        keep=(f == 0))
+                    tasks[-1]["held_out"] = obj
+            return tasks
         for obj, idx in sorted(by_obj.items()):
             k = fold_count(len(idx), prof.folds)
             for f, test_pos in enumerate(_split(len(idx), k, seed)):

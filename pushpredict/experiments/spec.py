@@ -10,6 +10,8 @@ Experiments
 - ``S2``: train on box and cylinder pushes, test on the double cylinder.
 - ``S3``: downward pushes on polyflaps of random fold angle, 10-fold cross-validation.
 - ``R1``: the real MIT sample, per-shape 10-fold cross-validation.
+- ``R2``: the real MIT sample, leave one shape out: for each of its shapes, train one model
+  on the other shapes' pushes and test it on that shape's.
 
 Profiles scale the paper's sizes: ``full`` uses them (with at most
 ``test_per_fold`` predicted pushes per fold, so it fits in 3 hours on 2 cores),
@@ -30,7 +32,7 @@ KDE_FAMILIES = ("KDEF-G", "KDEF-GA", "KDEF-GAE", "KDE-GA", "KDE-GAE")
 LWPR_FAMILIES = ("LWPR-G", "LWPR-GA", "LWPR-GAE")
 BASELINES = ("physics", "static", "attached")
 PARAMS = ("euler", "quat", "vmf")
-EXPERIMENTS = ("L1", "L2", "L3", "A", "S1", "S2", "S3", "R1")
+EXPERIMENTS = ("L1", "L2", "L3", "A", "S1", "S2", "S3", "R1", "R2")
 PROFILES = ("smoke", "quick", "full")
 
 
@@ -202,6 +204,8 @@ class Experiment:
 
     ``train_key`` names the kind of training pushes (``box-forward``) whose LB+C bandwidths
     are chosen once before the cells run; ``None``: each cell's fit chooses its own.
+    ``real``: the cells run on the shipped MIT sample, per shape (R1) or, with
+    ``leave_one_shape_out``, trained on the other shapes and tested on each (R2).
     """
 
     name: str
@@ -213,6 +217,7 @@ class Experiment:
     test: tuple[DataSpec, ...] = ()
     real: bool = False
     train_key: str | None = None
+    leave_one_shape_out: bool = False
 
 
 def bandwidth_spec(key: str, prof: Profile, seed: int) -> DataSpec:
@@ -284,6 +289,11 @@ def build(name: str, prof: Profile, seed: int = 0) -> Experiment:
     if name == "R1":
         kde = tuple(v for v in gv if v.name != "physics")
         return Experiment("R1", "real MIT MCube pushes, per shape", kde, real=True)
+    if name == "R2":
+        # physics cannot run on the MIT pushes yet; the LB+C variant chooses its bandwidths in each fit
+        kde = tuple(v for v in gv if v.name != "physics")
+        return Experiment("R2", "real MIT MCube pushes, leave one shape out", kde, real=True,
+                          leave_one_shape_out=True)
     raise ValidationError(f"unknown experiment '{name}' (expected one of {', '.join(EXPERIMENTS)} or all)")
 
 

@@ -13,6 +13,8 @@ favours the learners; the verdicts say so rather than correct for it.
 - H1, per L experiment: learner against ``physics``; supported if better in
   at least two of the three.
 - R1 (not one of the paper's): learner against ``static`` on the real MIT pushes.
+- R2 (not one of the paper's), per held-out MIT shape: the best learner on that shape
+  against ``static``; supported if better on all shapes but at most one (3 of 4).
 - H2 (A) and H3 (each of S1-S3): learner against ``static`` (it predicts
   something useful on the new action or shape) and against ``physics``;
   supported where it is better than ``static`` and not worse than ``physics``
@@ -117,7 +119,29 @@ def verdicts(summary: Mapping[str, Sequence[Mapping[str, Any]]],
         r = {"R1": _compare(summary["R1"], cells["R1"], ("static",), all_sizes=True)}
         out["R1"] = {"experiments": r, "supported": r["R1"]["static"]["outcome"] == "better",
                      "rule": "learner better than static on the real MIT pushes"}
+    if "R2" in summary:
+        out["R2"] = held_out_verdict(summary["R2"], cells["R2"])
     return out
+
+
+def held_out_verdict(rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """R2: per held-out shape, the best learner on that shape's pushes against ``static`` (paired);
+    ``wins`` counts the shapes where it is better by more than two standard errors."""
+    shapes = sorted({str(r["held_out"]) for r in rows} - {"all"})
+    exps: dict[str, Any] = {}
+    for shape in shapes:
+        mine = [r for r in rows if r["held_out"] == shape]
+        size = max(int(r["size"]) for r in mine)
+        best = best_learner(mine, size)
+        shape_cells = [c for c in cells if c.get("held_out") == shape]
+        exps[f"held out {shape}"] = {
+            "size": size, "learner": best,
+            "static": paired(shape_cells, best, "static", None) if best else {"outcome": "no data"},
+        }
+    wins = sum(1 for c in exps.values() if c["static"]["outcome"] == "better")
+    need = max(1, len(shapes) - 1)
+    return {"experiments": exps, "wins": wins, "shapes": len(shapes), "supported": bool(shapes) and wins >= need,
+            "rule": f"learner better than static on >= {need} of the {len(shapes)} held-out shapes"}
 
 
 def _line(c: Mapping[str, Any]) -> str:
@@ -130,7 +154,8 @@ def _line(c: Mapping[str, Any]) -> str:
 def markdown(v: Mapping[str, Any]) -> str:
     """The verdicts as a markdown table."""
     names = {"H1": "H1: learning beats a tuned physics engine", "H2": "H2: generalisation to new actions (A)",
-             "H3": "H3: generalisation to new shapes (S1-S3)", "R1": "(real data, R1) learning predicts real pushes"}
+             "H3": "H3: generalisation to new shapes (S1-S3)", "R1": "(real data, R1) learning predicts real pushes",
+             "R2": "(real data, R2) learning predicts real pushes of a shape it has not seen"}
     lines = ["| hypothesis | verdict | the numbers (E_av^norm, largest training size) |", "|---|---|---|"]
     for h, title in names.items():
         if h not in v:
@@ -140,5 +165,7 @@ def markdown(v: Mapping[str, Any]) -> str:
             bs = [_line(comp[b]) for b in ("physics", "static") if b in comp]
             parts.append(f"{e} (N = {comp['size']}): " + "; ".join(bs))
         verdict = "**supported**" if v[h]["supported"] else "**not supported**"
+        if "wins" in v[h]:
+            verdict += f", better on {v[h]['wins']} of {v[h]['shapes']} shapes"
         lines.append(f"| {title} | {verdict} ({v[h]['rule']}) | " + "<br>".join(parts) + " |")
     return "\n".join(lines) + "\n"

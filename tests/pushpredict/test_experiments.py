@@ -44,25 +44,41 @@ def smoke_all(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_every_table_cell_is_finite(smoke_all: Path) -> None:
     res = json.loads((smoke_all / "results.json").read_text())["summary"]
     prof = profile("smoke")
-    for name in ("L1", "L2", "L3", "A", "S1", "S2", "S3", "R1"):
+    mit_shapes = ["ellip1", "ellip3", "hex", "rect1"]
+    for name in ("L1", "L2", "L3", "A", "S1", "S2", "S3", "R1", "R2"):
         exp = build(name, prof)
-        rows = {r["label"]: r for r in res[name]}
-        for v in exp.variants:
-            row = rows[v.label]
-            assert row["failed_cells"] == 0, (name, v.label, row["errors"])
-            for m in ("E_av_norm", "E_f_norm", "E_av", "E_f"):
-                assert math.isfinite(row[m]), (name, v.label, m)
-            # simulated data is scored against its exact poses, the MIT pushes against the observed ones
-            assert row["ground_truth"] == ("observed" if name == "R1" else "exact"), (name, v.label)
-            if v.name == "static":
-                # static predicts the observed B_0: E_t <= R_t + |observed B_0 - exact B_0| (under 1 mm),
-                # divided by max(R_t, r_min = 1 cm)
-                assert row["E_av_norm"] <= 1.0 + (0.0 if name == "R1" else 0.1)
+        # R2: a row per held-out shape and variant, then one pooled over the shapes
+        held: list[str | None] = [*mit_shapes, "all"] if name == "R2" else [None]
+        assert sorted({r.get("held_out") for r in res[name]}, key=held.index) == held, name
+        for shape in held:
+            rows = {r["label"]: r for r in res[name] if r.get("held_out") == shape}
+            for v in exp.variants:
+                row = rows[v.label]
+                assert row["failed_cells"] == 0, (name, v.label, row["errors"])
+                for m in ("E_av_norm", "E_f_norm", "E_av", "E_f"):
+                    assert math.isfinite(row[m]), (name, v.label, m)
+                # simulated data is scored against its exact poses, the MIT pushes against the observed ones
+                assert row["ground_truth"] == ("observed" if exp.real else "exact"), (name, v.label)
+                if v.name == "static":
+                    # static predicts the observed B_0: E_t <= R_t + |observed B_0 - exact B_0| (under 1 mm),
+                    # divided by max(R_t, r_min = 1 cm)
+                    assert row["E_av_norm"] <= 1.0 + (0.0 if exp.real else 0.1)
+                if name == "R2" and shape != "all":
+                    # smoke: at most test_per_fold * folds = 2 pushes of the shape, the other shapes' all
+                    assert row["pushes"] == 2 and row["size"] == 50 - {"ellip1": 13, "ellip3": 10, "hex": 14,
+                                                                      "rect1": 13}[shape]
     for f in ("results.csv", "manifest.json", "selection.json"):
         assert (smoke_all / f).exists()
     assert (smoke_all / "plots" / "L1_E_av_norm.png").exists()
     assert (smoke_all / "filmstrips" / "A.png").exists()
-    assert "Ground truth: exact object poses" in (smoke_all / "tables.md").read_text()
+    tables = (smoke_all / "tables.md").read_text()
+    assert "Ground truth: exact object poses" in tables
+    r2 = tables[tables.index("## R2"):]
+    for shape in mit_shapes:
+        assert f"**held out: {shape}** (trained on the other shapes'" in r2
+    assert "| KDEF-GA quat LB+C | " in r2 and "(real data, R2) learning predicts real pushes of a shape" in tables
+    verdict = json.loads((smoke_all / "results.json").read_text())["verdicts"]["R2"]
+    assert verdict["shapes"] == 4 and 0 <= verdict["wins"] <= 4
 
 
 def test_resume_skips_finished_cells(smoke_all: Path) -> None:
@@ -233,3 +249,33 @@ def test_report_only_reports_finished_experiments_and_computes_nothing(tmp_path:
         capture_output=True, text=True, timeout=300,
     )
     assert r.returncode == 2 and "selection.json is missing" in r.stderr
+
+
+def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
+    """R2: per MIT shape, every variant's one cell trains on all pushes of the other shapes and
+    tests on (at most test_per_fold * folds of) that shape's pushes."""
+    from pushpredict.experiments.runner import SHIPPED_MIT, load
+
+    prof = profile("quick")
+    exp = build("R2", prof)
+    assert exp.real and exp.leave_one_shape_out and "physics" not in {v.name for v in exp.variants}
+    assert "KDEF-GA quat LB+C" in {v.label for v in exp.variants}
+    eps = load(SHIPPED_MIT)
+    shapes = sorted({e.object_id for e in eps})
+    tasks = plan_cells(exp, prof, {}, {}, tmp_path, 0)
+    assert len(tasks) == len(shapes) * len(exp.variants)
+    assert not any("group" in t for t in tasks)  # LWPR fits each held-out shape's model on its own
+    for t in tasks:
+        ((path, train),) = t["train"]
+        ((_p, test),) = t["test"]
+        shape = t["held_out"]
+        assert shapes[t["fold"]] == shape and path == str(SHIPPED_MIT)
+        assert sorted(train) == [i for i, e in enumerate(eps) if e.object_id != shape]
+        mine = [i for i, e in enumerate(eps) if e.object_id == shape]
+        assert test == mine[: prof.test_per_fold * prof.folds] and len(test) == min(len(mine), 10)
+        assert t["size"] == len(train)
+        if t["variant"][0] == "KDEF-GA" and t["variant"][2:] == ["learned"]:
+            # no train_key on real data: the fit chooses its own bandwidths within the budget
+            assert t["settings"]["bandwidths"] == "learned" and "bandwidth_scales" not in t["settings"]
+            assert t["settings"]["selection_budget"] == prof.selection_budget
+    assert len({t["out"] for t in tasks}) == len(tasks)

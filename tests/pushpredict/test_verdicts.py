@@ -103,3 +103,58 @@ def test_real_data_rows_pool_every_training_size() -> None:
     v = verdicts({"R1": rows}, {"R1": cells})
     assert v["R1"]["experiments"]["R1"]["learner"] == "KDE-GA quat"  # best pooled (0.36 vs 0.41), not at size 20
     assert v["R1"]["experiments"]["R1"]["static"]["n"] == 5
+
+
+def test_leave_one_shape_out_counts_the_shapes_won_by_each_shapes_best_learner() -> None:
+    """R2: per held-out shape, the best learner *on that shape* against static, paired; the verdict
+    counts the shapes won by more than two standard errors (supported on 3 of 4)."""
+    from pushpredict.experiments.report import aggregate_held_out
+
+    rng = np.random.default_rng(11)
+    # per shape: offsets of the two learners from static (negative: better); on "c" KDE-GA wins
+    # although KDEF-GA is the best pooled, on "d" the best learner only ties
+    offsets = {"a": (-0.2, 0.1), "b": (-0.2, 0.0), "c": (0.3, -0.2), "d": (0.0, 0.05)}
+    cells = []
+    for f, (shape, (kdef, kde)) in enumerate(offsets.items()):
+        base = rng.uniform(0.6, 0.9, 8)
+        for label, off in (("KDEF-GA quat", kdef), ("KDE-GA quat", kde), ("static", 0.0), ("attached", 0.5)):
+            e = base + off + (rng.normal(0, 0.01, 8) if off else 0.0)
+            cells.append({"experiment": "R2", "label": label, "predictor": label.split()[0], "param": None,
+                          "size": 30 + f, "fold": f, "held_out": shape, "error": None,
+                          "per_push": [{"e_av_norm": float(x), "e_f_norm": float(x), "e_av": 0.0, "e_f": 0.0}
+                                       for x in e]})
+    rows = aggregate_held_out(cells)
+    assert len(rows) == 4 * 5  # four labels on each of four shapes, then pooled
+    pooled = {r["label"]: r for r in rows if r["held_out"] == "all"}
+    assert pooled["static"]["pushes"] == 32 and pooled["KDEF-GA quat"]["sizes"] == [30, 31, 32, 33]
+    v = verdicts({"R2": rows}, {"R2": cells})["R2"]
+    exps = v["experiments"]
+    assert [exps[f"held out {s}"]["learner"] for s in "abcd"] == ["KDEF-GA quat", "KDEF-GA quat", "KDE-GA quat",
+                                                                  "KDEF-GA quat"]
+    assert [exps[f"held out {s}"]["static"]["outcome"] for s in "abcd"] == [
+        "better", "better", "better", "no significant difference"]
+    assert exps["held out c"]["static"]["n"] == 8 and exps["held out c"]["size"] == 32
+    assert exps["held out c"]["static"]["diff"] == pytest.approx(-0.2, abs=0.02)
+    assert v["wins"] == 3 and v["shapes"] == 4 and v["supported"]
+    assert "better on 3 of 4 shapes" in markdown({"R2": v})
+    # one more tie: 2 of 4 is not enough
+    worse = [c if not (c["held_out"] == "c" and c["label"] == "KDE-GA quat") else
+             {**c, "per_push": [{**p, "e_av_norm": p["e_av_norm"] + 0.2} for p in c["per_push"]]} for c in cells]
+    v2 = verdicts({"R2": aggregate_held_out(worse)}, {"R2": worse})["R2"]
+    assert v2["wins"] == 2 and not v2["supported"]
+
+
+def test_info_table_keeps_the_lb_c_variant_apart_from_the_papers() -> None:
+    """Both ``KDEF-GA quat`` and ``KDEF-GA quat LB+C`` are of level (KDEF, GA): the paper's fills the
+    KDEF row, the LB+C variant gets a row of its own in the GA column."""
+    from pushpredict.experiments.report import info_table
+    from pushpredict.experiments.spec import build, profile
+
+    cells = _cells("S2", {"KDEF-GA quat": np.full(4, 0.5), "KDEF-GA quat LB+C": np.full(4, 0.25),
+                          "static": np.full(4, 0.75)}, folds=1)
+    table = info_table(build("S2", profile("smoke")), aggregate(cells), "E_av_norm")
+    lines = table.splitlines()
+    (kdef,) = [ln for ln in lines if ln.startswith("| KDEF |")]
+    assert kdef.split(" | ")[2].startswith("0.500±0.000 (paper ")  # the paper's own figure beside it
+    assert "| KDEF-GA quat LB+C |  | 0.250±0.000 |  |" in lines
+    assert "| static | | | 0.750±0.000 |" in lines
