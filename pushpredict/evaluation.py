@@ -53,6 +53,20 @@ def ground_truth_of(episodes: Sequence[Episode], truth: str = "exact") -> str:
     return "observed" if n == 0 else "mixed"
 
 
+def data_finger_radius(episodes: Sequence[Episode]) -> float | None:
+    """The finger-tip radius the episodes were recorded with (m), if they all name the same one.
+
+    Recorders keep it as ``params["finger_radius"]`` (the rig's 15 mm sphere, the MIT pusher's
+    4.7 mm rod); ``None`` if an episode has none or they differ.  Learners default to the rig's
+    radius, so training on other data must pass this one.
+    """
+    radii = {float(e.params["finger_radius"]) if "finger_radius" in e.params else None for e in episodes}
+    if len(radii) != 1:
+        return None
+    (r,) = radii
+    return r
+
+
 def truth_poses(ep: Episode, truth: str = "exact") -> tuple[FloatArray, FloatArray]:
     """Object poses ``(pos (T+1, 3), quat (T+1, 4))``, table frame, that a prediction of ``ep`` is scored against.
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_all
-from pushpredict.evaluation import TRUTHS, ground_truth_of, push_scores, rollout_episodes
+from pushpredict.evaluation import TRUTHS, data_finger_radius, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.plugins import load_plugins
 from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
 from pushpredict_core.episode import Episode
@@ -32,7 +32,7 @@ from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.metrics import DEFAULT_POINTS, summarise
 from pushpredict_core.modelfile import episodes_digest, load_model, save_model
-from pushpredict_core.predictors.base import Predictor, available_predictors, make_predictor
+from pushpredict_core.predictors.base import Predictor, available_predictors, get_predictor_class, make_predictor
 
 
 def register(sub: Any) -> None:
@@ -105,12 +105,19 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_train(args: argparse.Namespace) -> int:
     episodes = read_all(args.data)
-    model = make_predictor(args.predictor, **_settings(args))
+    settings = _settings(args)
+    radius = data_finger_radius(episodes)
+    if "finger_radius" not in settings and radius is not None and "finger_radius" in set(
+            get_predictor_class(args.predictor).setting_names()):
+        settings["finger_radius"] = radius  # the recording's finger (MIT: a 4.7 mm rod), not the rig's default
+    model = make_predictor(args.predictor, **settings)
     model.fit(episodes)
     training = episodes_digest(episodes)
     training["bags"] = [str(b) for b in args.data]
     save_model(args.out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
+    if hasattr(model, "finger_radius"):
+        summary["finger_radius"] = float(model.finger_radius)
     if hasattr(model, "learned_scales"):
         summary["bandwidths"] = {"mode": getattr(model, "bandwidths", None), "scales": model.learned_scales(),
                                  "selection": getattr(model, "selection_", None)}
@@ -119,6 +126,9 @@ def run_train(args: argparse.Namespace) -> int:
     else:
         print(f"trained {model.name} on {training['episodes']} episodes ({training['steps']} steps) "
               f"of '{model.object_id_}' -> {args.out}")
+        if "finger_radius" in summary:
+            print(f"finger radius {1e3 * summary['finger_radius']:.1f} mm"
+                  + (" (from the data)" if args.finger_radius is None and radius is not None else ""))
         if "bandwidths" in summary:
             sel = summary["bandwidths"]["selection"]
             how = (f"chosen on {sel['holdout_pushes']} held-out pushes in {sel['seconds']:.0f} s, "

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_episodes, write_episodes
-from pushpredict.evaluation import ground_truth_of, push_scores, rollout_episodes
+from pushpredict.evaluation import data_finger_radius, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, fold_count
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
@@ -105,6 +105,15 @@ def variant_settings(
         s.update(prof.physics_settings)
     s.update(selection.get(v.label, {}))
     return s
+
+
+def accepts(v: Variant, setting: str) -> bool:
+    """Whether the variant's predictor has the setting ``setting``."""
+    from pushpredict.plugins import load_plugins
+    from pushpredict_core.predictors.base import get_predictor_class
+
+    load_plugins()
+    return setting in set(get_predictor_class(v.name).setting_names())
 
 
 def make(v: Variant, settings: dict[str, Any]) -> Any:
@@ -306,6 +315,8 @@ def plan_cells(
 ) -> list[dict[str, Any]]:
     """All cells of an experiment (tasks for :func:`run_cell`)."""
     tasks: list[dict[str, Any]] = []
+    # real pushes: the pusher of the recording (the MIT rod, 4.7 mm), not the rig's finger the learners default to
+    radius = data_finger_radius(load(SHIPPED_MIT)) if exp.real else None
 
     def add(
         v: Variant,
@@ -328,6 +339,8 @@ def plan_cells(
             "seed": seed + 1000 * fold + size,
             "keep_prediction": keep,
         }
+        if radius is not None and accepts(v, "finger_radius"):
+            t["settings"]["finger_radius"] = radius
         t["out"] = str(cells_dir / f"{exp.name}-{v.label.replace(' ', '_')}-n{size}-f{fold}-{cell_id(t)}.json")
         if pool is not None and held_out is not None and incremental(v):
             # the folds of an incremental learner run together (tree cross-validation)

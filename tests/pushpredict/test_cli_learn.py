@@ -79,3 +79,32 @@ def test_errors(tmp_path, bags, capsys) -> None:
     assert main(["train", "--predictor", "static", "--set", "nokey", "--data", str(bags / "train.mcap"),
                  "--out", str(model)]) == 2
     assert "--set: expected KEY=JSON" in capsys.readouterr().err
+
+
+def test_train_takes_the_finger_radius_of_the_data(tmp_path, bags, capsys) -> None:
+    """Learners default to the rig's 15 mm finger; on pushes recorded with another (the MIT rod,
+    4.7 mm, kept in the episodes' params) `train` uses the recording's unless told otherwise."""
+    from pushpredict_core.features import DEFAULT_FINGER_RADIUS
+    from pushpredict_core.modelfile import load_model
+
+    eps = sliding_episodes(3, 44, 10)
+    rod = [replace(e, params={**e.params, "finger_radius": 0.0047}) for e in eps]
+    mixed = [rod[0], replace(eps[1], params={**eps[1].params, "finger_radius": 0.01}), rod[2]]
+    for name, e in (("rod", rod), ("plain", [replace(x, params={}) for x in eps]), ("mixed", mixed)):
+        write_episodes(tmp_path / f"{name}.mcap", e)
+
+    def train(bag: str, *extra: str) -> float:
+        out = tmp_path / "m.npz"
+        assert main(["train", "--predictor", "attached", *extra, "--data", str(tmp_path / bag), "--out", str(out),
+                     "--json"]) == 0
+        radius = json.loads(capsys.readouterr().out)["finger_radius"]
+        assert load_model(out)[0].finger_radius == radius
+        return float(radius)
+
+    assert train("rod.mcap") == 0.0047
+    assert train("rod.mcap", "--finger-radius", "0.01") == 0.01
+    assert train("plain.mcap") == DEFAULT_FINGER_RADIUS
+    assert train("mixed.mcap") == DEFAULT_FINGER_RADIUS  # no single radius in the data
+    assert main(["train", "--predictor", "attached", "--data", str(tmp_path / "rod.mcap"), "--out",
+                 str(tmp_path / "m.npz")]) == 0
+    assert "finger radius 4.7 mm (from the data)" in capsys.readouterr().out

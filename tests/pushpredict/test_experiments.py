@@ -278,4 +278,8 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
             # no train_key on real data: the fit chooses its own bandwidths within the budget
             assert t["settings"]["bandwidths"] == "learned" and "bandwidth_scales" not in t["settings"]
             assert t["settings"]["selection_budget"] == prof.selection_budget
+        # the MIT pusher (a 4.7 mm rod), not the rig's 15 mm finger the learners default to
+        assert t["settings"].get("finger_radius") == (None if t["variant"][0] == "static" else 0.0047)
     assert len({t["out"] for t in tasks}) == len(tasks)
+    r1 = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
+    assert {t["settings"].get("finger_radius") for t in r1 if t["variant"][0] != "static"} == {0.0047}
