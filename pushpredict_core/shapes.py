@@ -437,23 +437,54 @@ class Mesh(Shape):
         t = self._tri
         return float(abs(np.einsum("fi,fi->f", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum()) / 6.0)
 
+    @cached_property
+    def _bounds(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per triangle: bounding box corners ``(F, 3)`` and ``(F, 3)``, unit normal ``(F, 3)``."""
+        tri = self._tri
+        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        return tri.min(axis=1), tri.max(axis=1), fn
+
     def closest_points(self, points: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Closest points on the triangles (exact), normals and signed distances.
 
         The sign comes from the angle-weighted pseudo-normal test simplified to the
         face normal of the nearest triangle (exact for points off edges).
+
+        Only triangles that can hold the nearest point are tested: a triangle is no nearer
+        than its bounding box, and the nearest point is no farther than the nearest point
+        on the few triangles of nearest boxes, so triangles whose box is farther than that
+        are skipped.  The result is that of testing every triangle (the candidates keep the
+        triangles' order, so ties go to the same one).
         """
         pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
         tri = self._tri
-        cp = closest_point_on_triangles(pts, tri)  # (P, F, 3)
-        d2 = np.sum((cp - pts[:, None, :]) ** 2, axis=2)
-        j = np.argmin(d2, axis=1)
-        rows = np.arange(pts.shape[0])
-        surf = cp[rows, j]
-        fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        lo_f, hi_f, fn = self._bounds
+        n_f = tri.shape[0]
+        k = min(8, n_f)
+        surf = np.empty_like(pts)
+        j = np.empty(pts.shape[0], dtype=np.int64)
+        step = max(1, 100_000 // n_f)  # points per block: (block, F) arrays under a megabyte
+        for lo in range(0, pts.shape[0], step):
+            p = pts[lo : lo + step]
+            gap = np.maximum(np.maximum(lo_f[None] - p[:, None, :], p[:, None, :] - hi_f[None]), 0.0)
+            lower2 = np.einsum("pfi,pfi->pf", gap, gap)  # (B, F) squared distance to each box
+            near = np.argpartition(lower2, k - 1, axis=1)[:, :k] if k < n_f else np.broadcast_to(
+                np.arange(n_f), (p.shape[0], n_f))
+            t = tri[near]  # (B, k, 3, 3)
+            cp_near = closest_triangle_points(p[:, None, :], t[..., 0, :], t[..., 1, :], t[..., 2, :])
+            upper2 = np.min(np.sum((cp_near - p[:, None, :]) ** 2, axis=2), axis=1)
+            rows, faces = np.nonzero(lower2 <= upper2[:, None] * (1 + 1e-9) + 1e-18)  # sorted by row, face
+            t = tri[faces]
+            cp = closest_triangle_points(p[rows], t[:, 0], t[:, 1], t[:, 2])  # (pairs, 3)
+            d2 = np.sum((cp - p[rows]) ** 2, axis=1)
+            # per point, the first candidate of smallest distance (as np.argmin over all triangles)
+            order = np.lexsort((np.arange(len(rows)), d2, rows))
+            first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]]
+            surf[lo : lo + step] = cp[first]
+            j[lo : lo + step] = faces[first]
         diff = pts - surf
-        dist = np.sqrt(d2[rows, j])
+        dist = np.sqrt(np.sum(diff**2, axis=1))
         sign = np.where(np.einsum("pi,pi->p", diff, fn[j]) < 0.0, -1.0, 1.0)
         normal = np.where(dist[:, None] > 1e-12, sign[:, None] * diff / np.maximum(dist, 1e-300)[:, None], fn[j])
         return surf, normal, sign * dist
@@ -546,8 +577,12 @@ def closest_point_on_triangles(points: FloatArray, tri: FloatArray) -> FloatArra
     Written by hand (vectorised over points and triangles): scipy offers no
     point-triangle distance.
     """
-    p = points[:, None, :]
-    a, b, c = tri[None, :, 0], tri[None, :, 1], tri[None, :, 2]
+    return closest_triangle_points(points[:, None, :], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
+
+
+def closest_triangle_points(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """Closest points to ``p`` on triangles ``(a, b, c)``; all ``(..., 3)``, broadcast together
+    (:func:`closest_point_on_triangles` for every pair, :meth:`Mesh.closest_points` for chosen pairs)."""
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.sum(ab * ap, -1)
     d2 = np.sum(ac * ap, -1)

@@ -170,6 +170,31 @@ def test_mesh_from_obj() -> None:
     assert np.all(np.abs(pts[:, :2]) <= 0.045 + 1e-9)
 
 
+@pytest.mark.parametrize("name", ["ellip1", "ellip3", "hex", "rect1"])
+def test_mesh_closest_points_equal_testing_every_triangle(name: str) -> None:
+    """Skipping triangles that cannot be nearest changes nothing: surface points, normals and
+    signed distances equal those of the nearest of all triangles (first on ties), bit for bit."""
+    mesh = load_obj(MIT_OBJ / f"{name}.obj")
+    rng = np.random.default_rng(9)
+    v = np.asarray(mesh.vertices)
+    # inside, on and near the surface, at a vertex, and far away; more points than one block holds
+    pts = np.vstack([rng.uniform(1.3 * v.min(0), 1.3 * v.max(0), (600, 3)), mesh.sample_points(100, rng=1),
+                     v[:20], rng.normal(size=(20, 3))])
+    surf, normal, dist = mesh.closest_points(pts)
+    tri = np.asarray(v)[np.asarray(mesh.faces)]
+    cp = closest_point_on_triangles(pts, tri)
+    d2 = np.sum((cp - pts[:, None, :]) ** 2, axis=2)
+    j = np.argmin(d2, axis=1)
+    ref = cp[np.arange(len(pts)), j]
+    np.testing.assert_array_equal(surf, ref)
+    np.testing.assert_array_equal(np.abs(dist), np.sqrt(d2[np.arange(len(pts)), j]))
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    inside = np.einsum("pi,pi->p", pts - ref, fn[j]) < 0
+    np.testing.assert_array_equal(dist < 0, inside & (np.abs(dist) > 0))
+    assert np.all(dist[600:700] < 0)  # points sampled inside the solid
+    np.testing.assert_allclose(np.linalg.norm(normal, axis=1), 1.0)
+
+
 def test_descriptions_round_trip() -> None:
     for s in [
         *PRIMITIVES,
