@@ -35,7 +35,7 @@ def smoke_all(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ],
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=1200,  # every experiment, R2 included; several minutes on a busy machine
     )
     assert r.returncode == 0, r.stderr[-3000:]
     return out
