@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from pushpredict.outputs import is_bag_folder
 from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, PushPredictError, ValidationError
 from pushpredict_core.shapes import shape_from_dict
@@ -97,6 +98,8 @@ class BagWriter:
             raise BagError(f"{self.path}: already exists")
         if not self.path.parent.exists():
             raise BagError(f"{self.path.parent}: output folder does not exist")
+        if self.path.is_dir() and (self.path.suffix == ".mcap" or not is_bag_folder(self.path)):
+            raise BagError(f"{self.path}: an existing folder that is not a bag; not replacing it")
         self._single = self.path.suffix == ".mcap" and storage == "mcap"
         self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
         self._bagdir = self._tmpdir / (self.path.stem if self._single else self.path.name)
@@ -226,6 +229,9 @@ class BagWriter:
             src = self._bagdir / f"{self._bagdir.name}.mcap"
             os.replace(src, self.path)
         else:
+            if self.path.is_dir() and not is_bag_folder(self.path):  # changed while writing
+                shutil.rmtree(self._tmpdir, ignore_errors=True)
+                raise BagError(f"{self.path}: no longer a bag folder; not replacing it")
             if self.path.exists():
                 shutil.rmtree(self.path) if self.path.is_dir() else self.path.unlink()
             os.replace(self._bagdir, self.path)
@@ -427,7 +433,11 @@ def read_all(paths: Sequence[str | Path]) -> list[Episode]:
 
 
 def bag_info(path: str | Path) -> dict[str, Any]:
-    """Summary of a dataset: episodes, objects, steps, rates, duration, topics."""
+    """Summary of a dataset: episodes, objects, kinds, sources, simulation engines, steps, rates, duration, topics.
+
+    ``engines`` counts the simulated episodes per physics engine (``params["engine"]``;
+    ``rig_sim`` episodes without it are PyBullet); real recordings are not counted there.
+    """
     p = Path(path)
     eps = read_episodes(p)
     reader = _open_reader(p)
@@ -440,15 +450,24 @@ def bag_info(path: str | Path) -> dict[str, Any]:
     rates = [e.n_steps / e.duration for e in eps if e.duration > 0]
     objects: dict[str, int] = {}
     kinds: dict[str, int] = {}
+    sources: dict[str, int] = {}
+    engines: dict[str, int] = {}
     for e in eps:
         objects[e.object_id] = objects.get(e.object_id, 0) + 1
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        sources[e.source] = sources.get(e.source, 0) + 1
+        # simulated episodes name their physics engine; rig bags written before it was recorded are PyBullet
+        engine = e.params.get("engine", "pybullet" if e.source == "rig_sim" else None)
+        if engine is not None:
+            engines[str(engine)] = engines.get(str(engine), 0) + 1
     return {
         "path": str(p),
         "episodes": len(eps),
         "objects": objects,
         "kinds": kinds,
         "exact_poses": sum(e.has_exact for e in eps),
+        "sources": sources,
+        "engines": engines,
         "steps": {
             "total": int(sum(steps)),
             "min": min(steps, default=0),

@@ -25,6 +25,7 @@ import numpy as np
 
 from pushpredict.bags import read_all
 from pushpredict.evaluation import TRUTHS, data_finger_radius, ground_truth_of, push_scores, rollout_episodes
+from pushpredict.outputs import check_model_output, sigterm_as_interrupt
 from pushpredict.plugins import load_plugins
 from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
 from pushpredict_core.episode import Episode
@@ -104,17 +105,22 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    episodes = read_all(args.data)
+    out = check_model_output(args.out, args.data)  # before any work: never replaces an input
+    if not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
     settings = _settings(args)
+    model = make_predictor(args.predictor, **settings)  # bad settings fail before the data is read
+    episodes = read_all(args.data)
     radius = data_finger_radius(episodes)
     if "finger_radius" not in settings and radius is not None and "finger_radius" in set(
             get_predictor_class(args.predictor).setting_names()):
-        settings["finger_radius"] = radius  # the recording's finger (MIT: a 4.7 mm rod), not the rig's default
-    model = make_predictor(args.predictor, **settings)
-    model.fit(episodes)
-    training = episodes_digest(episodes)
-    training["bags"] = [str(b) for b in args.data]
-    save_model(args.out, model, extra={"training": training, "seed": args.seed})
+        # the recording's finger (MIT: a 4.7 mm rod), not the rig's default
+        model = make_predictor(args.predictor, **settings, finger_radius=radius)
+    with sigterm_as_interrupt():
+        model.fit(episodes)
+        training = episodes_digest(episodes)
+        training["bags"] = [str(b) for b in args.data]
+        save_model(out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
     if hasattr(model, "finger_radius"):
         summary["finger_radius"] = float(model.finger_radius)
@@ -140,7 +146,14 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_POINTS = 100_000
+
+
 def _load(args: argparse.Namespace) -> tuple[Predictor, list[Episode], np.random.Generator]:
+    if args.seed is not None and not 0 <= args.seed < 2**63:
+        raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
+    if not 1 <= getattr(args, "points", 1) <= MAX_POINTS:
+        raise ValidationError(f"--points must be in 1..{MAX_POINTS}, got {args.points}")
     model, meta = load_model(args.model)
     episodes = read_all([args.data])
     if not args.allow_other_object:

@@ -143,6 +143,11 @@ def test_node_command_with_parameters_and_args() -> None:
         ),
         ({"domain_id": 300, "nodes": [{"name": "a", "module": "m"}]}, r"domain_id must be in"),
         ({"sigint_timeout": "x", "nodes": [{"name": "a", "module": "m"}]}, r"sigint_timeout"),
+        (
+            {"nodes": [{"name": "a", "module": "m", "respawn_delay": 1e308}]},
+            r"respawn_delay must be a number in \[0, 3600\] s, got 1e\+308",
+        ),
+        ({"max_restarts": 10**12, "nodes": [{"name": "a", "module": "m"}]}, r"max_restarts must be an integer in"),
     ],
 )
 def test_parse_config_rejects(raw: object, match: str) -> None:
@@ -151,12 +156,16 @@ def test_parse_config_rejects(raw: object, match: str) -> None:
 
 
 def test_load_config_errors(tmp_path: Path) -> None:
-    with pytest.raises(ValidationError, match=r"cannot be read"):
+    with pytest.raises(ValidationError, match=r"cannot read"):
         launcher.load_config(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("nodes: [unclosed\n")
-    with pytest.raises(ValidationError, match=r"is not valid YAML"):
+    with pytest.raises(ValidationError, match=r"not valid YAML"):
         launcher.load_config(bad)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(bytes(range(256)))
+    with pytest.raises(ValidationError, match=r"a binary file, not YAML text"):
+        launcher.load_config(binary)
 
 
 def test_main_dry_run_prints_commands(capsys: pytest.CaptureFixture[str]) -> None:
