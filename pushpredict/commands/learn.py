@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_all
-from pushpredict.evaluation import TRUTHS, ground_truth_of, push_scores, rollout_episodes
+from pushpredict.evaluation import TRUTHS, data_finger_radius, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.outputs import check_model_output, sigterm_as_interrupt
 from pushpredict.plugins import load_plugins
 from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
@@ -33,7 +33,7 @@ from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.metrics import DEFAULT_POINTS, summarise
 from pushpredict_core.modelfile import episodes_digest, load_model, save_model
-from pushpredict_core.predictors.base import Predictor, available_predictors, make_predictor
+from pushpredict_core.predictors.base import Predictor, available_predictors, get_predictor_class, make_predictor
 
 
 def register(sub: Any) -> None:
@@ -108,14 +108,22 @@ def run_train(args: argparse.Namespace) -> int:
     out = check_model_output(args.out, args.data)  # before any work: never replaces an input
     if not 0 <= args.seed < 2**63:
         raise ValidationError(f"--seed must be in 0..2**63-1, got {args.seed}")
-    model = make_predictor(args.predictor, **_settings(args))
+    settings = _settings(args)
+    model = make_predictor(args.predictor, **settings)  # bad settings fail before the data is read
     episodes = read_all(args.data)
+    radius = data_finger_radius(episodes)
+    if "finger_radius" not in settings and radius is not None and "finger_radius" in set(
+            get_predictor_class(args.predictor).setting_names()):
+        # the recording's finger (MIT: a 4.7 mm rod), not the rig's default
+        model = make_predictor(args.predictor, **settings, finger_radius=radius)
     with sigterm_as_interrupt():
         model.fit(episodes)
         training = episodes_digest(episodes)
         training["bags"] = [str(b) for b in args.data]
         save_model(out, model, extra={"training": training, "seed": args.seed})
     summary = {"model": str(args.out), "predictor": model.name, "object_id": model.object_id_, **training}
+    if hasattr(model, "finger_radius"):
+        summary["finger_radius"] = float(model.finger_radius)
     if hasattr(model, "learned_scales"):
         summary["bandwidths"] = {"mode": getattr(model, "bandwidths", None), "scales": model.learned_scales(),
                                  "selection": getattr(model, "selection_", None)}
@@ -124,6 +132,9 @@ def run_train(args: argparse.Namespace) -> int:
     else:
         print(f"trained {model.name} on {training['episodes']} episodes ({training['steps']} steps) "
               f"of '{model.object_id_}' -> {args.out}")
+        if "finger_radius" in summary:
+            print(f"finger radius {1e3 * summary['finger_radius']:.1f} mm"
+                  + (" (from the data)" if args.finger_radius is None and radius is not None else ""))
         if "bandwidths" in summary:
             sel = summary["bandwidths"]["selection"]
             how = (f"chosen on {sel['holdout_pushes']} held-out pushes in {sel['seconds']:.0f} s, "

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.bags import read_episodes, write_episodes
-from pushpredict.evaluation import ground_truth_of, push_scores, rollout_episodes
+from pushpredict.evaluation import data_finger_radius, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, fold_count
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
@@ -108,6 +108,15 @@ def variant_settings(
     return s
 
 
+def accepts(v: Variant, setting: str) -> bool:
+    """Whether the variant's predictor has the setting ``setting``."""
+    from pushpredict.plugins import load_plugins
+    from pushpredict_core.predictors.base import get_predictor_class
+
+    load_plugins()
+    return setting in set(get_predictor_class(v.name).setting_names())
+
+
 def make(v: Variant, settings: dict[str, Any]) -> Any:
     from pushpredict.plugins import load_plugins
     from pushpredict_core.predictors.base import get_predictor_class, make_predictor
@@ -181,6 +190,8 @@ def _cell_head(task: dict[str, Any], n_train: int) -> dict[str, Any]:
     result: dict[str, Any] = {k: task[k] for k in ("experiment", "size", "fold", "settings")}
     n_test = sum(len(idx) for _p, idx in task["test"])
     result.update({"predictor": v.name, "param": v.param, "label": v.label, "n_train": n_train, "n_test": n_test})
+    if "held_out" in task:  # R2: the shape left out of the training set
+        result["held_out"] = task["held_out"]
     return result
 
 
@@ -305,6 +316,8 @@ def plan_cells(
 ) -> list[dict[str, Any]]:
     """All cells of an experiment (tasks for :func:`run_cell`)."""
     tasks: list[dict[str, Any]] = []
+    # real pushes: the pusher of the recording (the MIT rod, 4.7 mm), not the rig's finger the learners default to
+    radius = data_finger_radius(load(SHIPPED_MIT)) if exp.real else None
 
     def add(
         v: Variant,
@@ -327,6 +340,8 @@ def plan_cells(
             "seed": seed + 1000 * fold + size,
             "keep_prediction": keep,
         }
+        if radius is not None and accepts(v, "finger_radius"):
+            t["settings"]["finger_radius"] = radius
         t["out"] = str(cells_dir / f"{exp.name}-{v.label.replace(' ', '_')}-n{size}-f{fold}-{cell_id(t)}.json")
         if pool is not None and held_out is not None and incremental(v):
             # the folds of an incremental learner run together (tree cross-validation)
@@ -340,6 +355,17 @@ def plan_cells(
         by_obj: dict[str, list[int]] = {}
         for i, e in enumerate(eps):
             by_obj.setdefault(e.object_id, []).append(i)
+        if exp.leave_one_shape_out:
+            # one model of the other shapes per held-out shape (a model of several objects, as S2),
+            # applied to the held-out shape (``for_shape``) on at most test_per_fold * folds of its pushes
+            for f, (obj, idx) in enumerate(sorted(by_obj.items())):
+                train_i = [i for i in range(len(eps)) if eps[i].object_id != obj]
+                test_i = idx[: prof.test_per_fold * prof.folds]
+                for v in exp.variants:
+                    add(v, len(train_i), f, [(str(SHIPPED_MIT), train_i)], [(str(SHIPPED_MIT), test_i)],
+                        keep=(f == 0))
+                    tasks[-1]["held_out"] = obj
+            return tasks
         for obj, idx in sorted(by_obj.items()):
             k = fold_count(len(idx), prof.folds)
             for f, test_pos in enumerate(_split(len(idx), k, seed)):
