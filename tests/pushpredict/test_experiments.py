@@ -282,4 +282,6 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
         assert t["settings"].get("finger_radius") == (None if t["variant"][0] == "static" else 0.0047)
     assert len({t["out"] for t in tasks}) == len(tasks)
     r1 = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
-    assert {t["settings"].get("finger_radius") for t in r1 if t["variant"][0] != "static"} == {0.0047}
+    # physics has no finger_radius setting: its replay takes the radius from the pushes' params (tested in rig_sim)
+    assert {t["settings"].get("finger_radius") for t in r1 if t["variant"][0] not in ("static", "physics")} == {0.0047}
+    assert any(t["variant"][0] == "physics" for t in r1)
