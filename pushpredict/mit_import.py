@@ -9,12 +9,21 @@ unwrap yaw, take the interval both streams cover, resample both at a fixed
 rate (linear in x, y and unwrapped yaw, which is exact slerp about ``z``), and
 embed SE(2) in SE(3): ``z`` is the object's half thickness (the mesh rests on
 the table ``z = 0``), roll = pitch = 0.  Time stamps start at 0 for each push.
+
+Mesh frame.  The OBJ meshes (and their URDFs) are turned by 90 degrees about ``z``
+against the motion-capture frame of ``object_pose``: with the meshes as shipped, the
+recorded 4.7 mm pusher lies inside ellip3 by 11 mm on 75 % of its steps and inside
+hex by 2.7 mm (median, up to 7.8 mm) on 71 %; turned by ``MESH_YAW_OFFSET_DEG`` the
+median depth is 0.0-0.2 mm and the maximum 0.6-1.6 mm on every shape (rect1 and
+ellip1 are symmetric under the turn).  :func:`load_meshes` therefore turns every
+mesh into the motion-capture frame (checked in tests/pushpredict/test_mit_import.py).
 """
 
 from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +37,8 @@ from pushpredict_core.shapes import Mesh, load_obj
 
 FloatArray = NDArray[np.float64]
 TIP_RADIUS_M = 0.0047  # from the sample's tip.obj (a 4.7 mm radius rod)
+#: yaw of the motion-capture object frame in the OBJ mesh frame (see the module docstring)
+MESH_YAW_OFFSET_DEG = 90.0
 
 
 def parse_name(name: str) -> dict[str, Any]:
@@ -116,14 +127,20 @@ def import_file(path: str | Path, meshes: dict[str, Mesh], *, rate_hz: float = 1
 
 
 def load_meshes(mesh_dir: str | Path) -> dict[str, Mesh]:
-    """All OBJ meshes of a folder by stem (the pusher ``tip`` excluded)."""
+    """All OBJ meshes of a folder by stem (the pusher ``tip`` excluded), turned into the
+    motion-capture object frame by ``MESH_YAW_OFFSET_DEG`` about ``z``."""
     d = Path(mesh_dir)
     if not d.is_dir():
         raise ImportDataError(f"{d}: mesh folder not found")
     meshes = {m.stem: load_obj(m) for m in sorted(d.glob("*.obj")) if m.stem != "tip"}
     if not meshes:
         raise ImportDataError(f"{d}: no .obj meshes")
-    return meshes
+    turn = Rotation.from_euler("z", MESH_YAW_OFFSET_DEG, degrees=True)
+    out: dict[str, Mesh] = {}
+    for k, m in meshes.items():
+        v = turn.apply(np.asarray(m.vertices, dtype=np.float64))
+        out[k] = replace(m, vertices=tuple((float(x), float(y), float(z)) for x, y, z in v))
+    return out
 
 
 def import_folder(

@@ -94,3 +94,20 @@ def test_bad_folders(tmp_path: Path, mit_dir: Path) -> None:
     (tmp_path / "x.h5").write_bytes(b"garbage")
     with pytest.raises(ImportDataError, match="not a readable HDF5"):
         import_file(tmp_path / "x.h5", load_meshes(mit_dir.parents[1] / "obj"))
+
+
+def test_meshes_are_turned_into_the_motion_capture_frame(mit_dir) -> None:
+    """The recorded pusher stays outside the imported meshes: with the OBJ frames as shipped it lies
+    up to 11 mm inside ellip3 and hex (see pushpredict/mit_import.py)."""
+    from pushpredict.mit_import import TIP_RADIUS_M
+    from pushpredict_core.diagnostics import penetration_depths
+
+    eps = import_folder(mit_dir, mesh_dir=mit_dir.parents[1] / "obj")
+    by: dict[str, list[np.ndarray]] = {}
+    for e in eps:
+        by.setdefault(e.object_id, []).append(
+            penetration_depths(e.shape, e.finger_pos, e.object_pos, e.object_quat, TIP_RADIUS_M))
+    assert set(by) == {"ellip1", "ellip3", "hex", "rect1"}
+    for obj, ds in by.items():
+        d = np.concatenate(ds)
+        assert np.median(d) < 1.5e-3 and d.max() < 2.5e-3, (obj, np.median(d), d.max())  # unturned: 11 mm
