@@ -154,7 +154,16 @@ def test_mujoco_noise_is_the_world_noise(world):
     noisy = simulate_push("box", "forward", 3, world, PushOptions(engine="mujoco")).episode
     truth = simulate_push("box", "forward", 3, world, PushOptions(engine="mujoco", ground_truth=True)).episode
     err = noisy.object_pos - truth.object_pos
-    assert 0.001 < err.std() < 0.003  # world noise: 2 mm per axis, as in the PyBullet world
+    # the exact poses kept beside the observed ones are the noise-free recording
+    np.testing.assert_array_equal(noisy.object_pos_exact, truth.object_pos)
+    # the world's (tracker) noise: per-axis std sqrt(bias^2 + white^2), correlated in time, so loose bounds
+    n = world.noise
+    s = float(np.hypot(n.position_bias_std, n.position_white_std))
+    assert 0.5 * s < err.std() < 1.5 * s
+    # the same draws as the PyBullet world for the same seed (one noise model, one seed stream)
+    pb = simulate_push("box", "forward", 3, world, PushOptions(engine="pybullet")).episode
+    pb_truth = simulate_push("box", "forward", 3, world, PushOptions(engine="pybullet", ground_truth=True)).episode
+    np.testing.assert_allclose(err, pb.object_pos - pb_truth.object_pos, atol=1e-12)
 
 
 def test_settings_and_engine_names_are_checked():
