@@ -128,7 +128,7 @@ def test_world_file_noise_keys(tmp_path) -> None:
 @pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("noise: {position_bias: 0.001}\n", r"^world: noise: unknown key\(s\) position_bias \(known: model, "),
+        ("noise: {position_bias: 0.001}\n", r"^world: unknown key\(s\) \['position_bias'\] in noise \(allowed: "),
         ("noise: {model: kalman}\n", r"noise\.model must be one of tracker, independent, none, got 'kalman'"),
         ("noise: {position_white_std: -0.001}\n", r"noise\.position_white_std must be >= 0 and <= 0\.05, got -0\.001"),
         ("noise: {rotation_bias_std_deg: 45}\n", r"noise\.rotation_bias_std_deg must be >= 0 and <= 20, got 45"),
