@@ -41,8 +41,8 @@ test: setup
 	$(BIN)/python -m pytest -q -x --durations=15 tests
 
 lint: setup
-	$(BIN)/ruff check pushpredict pushpredict_core pushpredict_ros rig_sim tests bench
-	$(BIN)/mypy pushpredict pushpredict_core pushpredict_ros rig_sim
+	$(BIN)/ruff check pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim tests bench
+	$(BIN)/mypy pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim
 
 demo: setup
 	$(BIN)/python -m pushpredict.demo --out out/demo

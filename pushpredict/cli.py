@@ -14,8 +14,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from pushpredict.outputs import Terminated
 from pushpredict_core.errors import PushPredictError
+from pushpredict_data.outputs import Terminated
 
 # Subcommand modules, in the order they appear in --help.  A module that fails
 # to import because an optional extra (e.g. pybullet, rclpy) is missing is

@@ -49,12 +49,12 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import MarkerArray
 
-from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import interpolate_poses
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.predictors import make_predictor
 from pushpredict_core.predictors.base import Predictor, get_predictor_class
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
+from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
     RECORD_HZ,

@@ -14,7 +14,7 @@ push it does not cover is recorded with observed poses only (and a warning).  Em
 default, and on the real rig): observed poses only.
 
 Dataset folder: one small MCAP bag per episode, ``episode_NNNNNN.mcap``, each written under a
-temporary name and renamed when complete (:class:`pushpredict.bags.BagWriter`), so killing the
+temporary name and renamed when complete (:class:`pushpredict_data.bags.BagWriter`), so killing the
 node never damages earlier episodes. :func:`read_dataset` reads such a folder (or one bag).
 """
 
@@ -36,10 +36,10 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from pushpredict.bags import BagWriter, read_episodes
 from pushpredict_core.episode import PUSH_KINDS, Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, PushPredictError, ValidationError
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
+from pushpredict_data.bags import BagWriter, read_episodes
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_msg, pose_arrays, stamp_to_sec
 

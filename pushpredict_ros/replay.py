@@ -20,8 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pushpredict.bags import TOPIC_EPISODE, read_episodes
 from pushpredict_core.errors import BagError, ValidationError
+from pushpredict_data.bags import TOPIC_EPISODE, read_episodes
 from pushpredict_ros import common as C
 from pushpredict_ros.recorder import dataset_files
 

@@ -30,13 +30,13 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from pushpredict.bags import read_episodes
-from pushpredict.plugins import load_plugins
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.modelfile import episodes_digest
 from pushpredict_core.predictors import available_predictors, make_predictor
 from pushpredict_core.predictors.base import Predictor
+from pushpredict_data.bags import read_episodes
+from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
 from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation

@@ -31,11 +31,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pushpredict.bags import read_all  # noqa: E402
 from pushpredict.evaluation import push_scores, rollout_episodes  # noqa: E402
-from pushpredict.plugins import load_plugins  # noqa: E402
 from pushpredict_core import diagnostics as dg  # noqa: E402
 from pushpredict_core.predictors.base import make_predictor  # noqa: E402
+from pushpredict_data.bags import read_all  # noqa: E402
+from pushpredict_data.plugins import load_plugins  # noqa: E402
 
 CLEAN_WORLD = """noise: {model: none}
 objects:

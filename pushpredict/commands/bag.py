@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from pushpredict.bags import bag_info
+from pushpredict_data.bags import bag_info
 
 
 def register(sub: Any) -> None:

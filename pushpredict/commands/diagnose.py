@@ -26,14 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from pushpredict.bags import read_all
 from pushpredict.evaluation import push_scores, rollout_episodes
-from pushpredict.plugins import load_plugins
 from pushpredict_core import diagnostics as dg
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.modelfile import load_model
 from pushpredict_core.predictors.base import make_predictor
+from pushpredict_data.bags import read_all
+from pushpredict_data.plugins import load_plugins
 
 MAX_STEPS_LIMIT = 100_000
 

@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pushpredict.outputs import check_folder_output, sigterm_as_interrupt
 from pushpredict_core.errors import ValidationError
+from pushpredict_data.outputs import check_folder_output, sigterm_as_interrupt
 
 MAX_JOBS = 256
 #: Seconds to wait for the Dask scheduler's port to accept a connection.

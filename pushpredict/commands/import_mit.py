@@ -6,10 +6,10 @@ import argparse
 import json
 from typing import Any
 
-from pushpredict.bags import write_episodes
 from pushpredict.mit_import import import_folder
-from pushpredict.outputs import check_bag_output
 from pushpredict_core.errors import ValidationError
+from pushpredict_data.bags import write_episodes
+from pushpredict_data.outputs import check_bag_output
 
 
 def register(sub: Any) -> None:

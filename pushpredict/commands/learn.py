@@ -23,10 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pushpredict.bags import read_all
 from pushpredict.evaluation import TRUTHS, data_finger_radius, ground_truth_of, push_scores, rollout_episodes
-from pushpredict.outputs import check_model_output, sigterm_as_interrupt
-from pushpredict.plugins import load_plugins
 from pushpredict_core.diagnostics import penetration_depths, rollout_penetration
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -34,6 +31,9 @@ from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.metrics import DEFAULT_POINTS, summarise
 from pushpredict_core.modelfile import episodes_digest, load_model, save_model
 from pushpredict_core.predictors.base import Predictor, available_predictors, get_predictor_class, make_predictor
+from pushpredict_data.bags import read_all
+from pushpredict_data.outputs import check_model_output, sigterm_as_interrupt
+from pushpredict_data.plugins import load_plugins
 
 
 def register(sub: Any) -> None:

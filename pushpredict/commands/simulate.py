@@ -2,7 +2,7 @@
 
 Writes the episodes (observed object poses with the world's tracker noise,
 and the exact ones; optionally joint states and camera frames with their
-CameraInfo) to a rosbag2 file via :mod:`pushpredict.bags`.  The result is
+CameraInfo) to a rosbag2 file via :mod:`pushpredict_data.bags`.  The result is
 identical for any ``--jobs``.
 """
 
@@ -12,8 +12,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from pushpredict.outputs import check_bag_output, sigterm_as_interrupt
 from pushpredict_core.errors import ValidationError
+from pushpredict_data.outputs import check_bag_output, sigterm_as_interrupt
 
 OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
 KINDS = ("forward", "backward", "down")
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_engine(args.engine)
     world = load_world(args.world)
-    from pushpredict.bags import BagWriter
+    from pushpredict_data.bags import BagWriter
     from rig_sim.arm import JOINT_NAMES
     from rig_sim.dataset import PushOptions, check_options, check_request, iter_pushes
     fold = tuple(args.fold_angle_range) if args.fold_angle_range is not None else None

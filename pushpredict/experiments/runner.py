@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from pushpredict.bags import read_episodes, write_episodes
 from pushpredict.evaluation import data_finger_radius, ground_truth_of, push_scores, rollout_episodes
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, fold_count
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
+from pushpredict_data.bags import read_episodes, write_episodes
 
 SHIPPED_MIT = Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap"
 N_POINTS = 200
@@ -110,16 +110,16 @@ def variant_settings(
 
 def accepts(v: Variant, setting: str) -> bool:
     """Whether the variant's predictor has the setting ``setting``."""
-    from pushpredict.plugins import load_plugins
     from pushpredict_core.predictors.base import get_predictor_class
+    from pushpredict_data.plugins import load_plugins
 
     load_plugins()
     return setting in set(get_predictor_class(v.name).setting_names())
 
 
 def make(v: Variant, settings: dict[str, Any]) -> Any:
-    from pushpredict.plugins import load_plugins
     from pushpredict_core.predictors.base import get_predictor_class, make_predictor
+    from pushpredict_data.plugins import load_plugins
 
     load_plugins()
     cls = get_predictor_class(v.name)

@@ -22,11 +22,11 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pushpredict_core"))
 from sliding_block import sliding_episodes
 
-from pushpredict.bags import BagWriter, write_episodes
 from pushpredict.cli import main
 from pushpredict_core.episode import Episode
 from pushpredict_core.modelfile import MAX_MODEL_BYTES, META_KEY, save_model
 from pushpredict_core.predictors import make_predictor
+from pushpredict_data.bags import BagWriter, write_episodes
 
 BILLION_LAUGHS = "\n".join(
     ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]

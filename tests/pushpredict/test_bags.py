@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushpredict.bags import (
+from pushpredict_core.episode import Episode, interpolate_poses, make_episode
+from pushpredict_core.errors import BagError, ValidationError
+from pushpredict_core.shapes import Box, Polyflap
+from pushpredict_data.bags import (
     TOPIC_FINGER,
     TOPIC_OBJECT_EXACT,
     BagWriter,
@@ -16,9 +19,6 @@ from pushpredict.bags import (
     read_episodes,
     write_episodes,
 )
-from pushpredict_core.episode import Episode, interpolate_poses, make_episode
-from pushpredict_core.errors import BagError, ValidationError
-from pushpredict_core.shapes import Box, Polyflap
 
 
 def episode(seed: int, n: int = 20, t0: float = 0.0, obj: str = "box") -> Episode:

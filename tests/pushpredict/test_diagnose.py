@@ -11,8 +11,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pushpredict_core"))
 from sliding_block import sliding_episodes
 
-from pushpredict.bags import write_episodes
 from pushpredict.cli import main
+from pushpredict_data.bags import write_episodes
 
 
 @pytest.fixture(scope="module")

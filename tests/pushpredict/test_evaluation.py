@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushpredict.bags import write_episodes
 from pushpredict.cli import main
 from pushpredict.evaluation import evaluate, ground_truth_of, push_scores, rollout_episodes
 from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.predictors.base import make_predictor
 from pushpredict_core.shapes import Box
+from pushpredict_data.bags import write_episodes
 
 N_POINTS = 50
 R_MIN = 0.01

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pushpredict.bags import bag_info
 from pushpredict.experiments.spec import DataSpec, build, profile
+from pushpredict_data.bags import bag_info
 
 
 @pytest.fixture(scope="module")

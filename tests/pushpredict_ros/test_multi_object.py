@@ -123,7 +123,7 @@ def _box_episode(i: int) -> Any:
 
 
 def test_trainer_trains_the_physics_predictor(rclpy_context: Context, tmp_path: Path, spin: Any) -> None:
-    from pushpredict.bags import write_episodes
+    from pushpredict_data.bags import write_episodes
 
     (tmp_path / "dataset").mkdir()
     for i in range(2):

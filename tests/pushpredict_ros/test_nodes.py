@@ -22,12 +22,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from pushpredict.bags import write_episodes
 from pushpredict.cli import main as cli_main
 from pushpredict_core.episode import make_episode
 from pushpredict_core.errors import BagError, ValidationError
 from pushpredict_core.modelfile import read_model
 from pushpredict_core.shapes import Box
+from pushpredict_data.bags import write_episodes
 from pushpredict_ros import common as C
 from pushpredict_ros.arm_driver import ArmDriver
 from pushpredict_ros.backends import backend_class, make_backend, register_backend

@@ -9,9 +9,9 @@ import pytest
 from rig_sim_helpers import line_push
 from scipy.spatial.transform import Rotation
 
-from pushpredict.bags import bag_info, read_episodes
 from pushpredict.cli import main
 from pushpredict_core.errors import ValidationError
+from pushpredict_data.bags import bag_info, read_episodes
 from rig_sim.dataset import PushOptions, simulate_push, simulate_pushes
 from rig_sim.mujoco_rig import MujocoConfig, MujocoRig, check_engine
 from rig_sim.objects import mass_properties, resting_height

@@ -106,8 +106,8 @@ def test_real_planar_pushes_replay_with_their_pusher_and_no_settling() -> None:
     with the rig's 15 mm finger and a settling phase the mesh 'did not settle within 7200 steps'."""
     from pathlib import Path
 
-    from pushpredict.bags import read_episodes
     from pushpredict.evaluation import evaluate
+    from pushpredict_data.bags import read_episodes
 
     eps = read_episodes(Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap")
     ellip3 = [e for e in eps if e.object_id == "ellip3"]

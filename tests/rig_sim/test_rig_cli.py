@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from pushpredict.bags import read_episodes
 from pushpredict.cli import main
+from pushpredict_data.bags import read_episodes
 
 
 def test_simulate_writes_a_bag(tmp_path, capsys):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pushpredict.bags import read_episodes, write_episodes
 from pushpredict_core.errors import ValidationError
+from pushpredict_data.bags import read_episodes, write_episodes
 from rig_sim.dataset import PushOptions, simulate_push, simulate_pushes
 
 ARRAYS = (

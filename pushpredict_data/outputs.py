@@ -13,7 +13,7 @@ traceback after the work is done):
   existing folder that is neither empty nor the folder of an earlier run (which is resumed).
 
 Outputs themselves are written under a temporary name in the target's folder and renamed when
-complete (see :mod:`pushpredict.bags` and :mod:`pushpredict_core.modelfile`);
+complete (see :mod:`pushpredict_data.bags` and :mod:`pushpredict_core.modelfile`);
 :func:`sigterm_as_interrupt` makes SIGTERM unwind like Ctrl-C so those temporary files are
 removed.
 """

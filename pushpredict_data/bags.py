@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from pushpredict.outputs import is_bag_folder
 from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, PushPredictError, ValidationError
 from pushpredict_core.shapes import shape_from_dict
+from pushpredict_data.outputs import is_bag_folder
 
 SCHEMA_VERSION = 1
 TOPIC_EPISODE = "/pushpredict/episode"
