@@ -1,6 +1,6 @@
 """Predictors that live outside pushpredict_core (which must not import pybullet).
 
-``physics`` is implemented in :mod:`rig_sim.predictor` on PyBullet; the command
+``physics`` (:mod:`rig_sim.predictor`) and the hybrids ``HYBRID-*`` (:mod:`rig_sim.hybrid`) run on PyBullet; the command
 line tool, the experiment runner and the ROS nodes call :func:`load_plugins`
 so that it joins the registry next to the core predictors.
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pushpredict_core.predictors.base import add_plugin_module
 
-PLUGINS = ("rig_sim.predictor",)
+PLUGINS = ("rig_sim.predictor", "rig_sim.hybrid")
 
 
 def load_plugins() -> None:
