@@ -59,6 +59,12 @@ def register(sub: Any) -> None:
         help="physics engine simulating every dataset (the reality): pybullet (default) or mujoco; "
         "the physics baseline stays PyBullet, tuned on the training pushes",
     )
+    p.add_argument(
+        "--variants",
+        default=None,
+        help="comma-separated variant labels to run and report (e.g. 'physics,static,HYBRID-KDEF-GA quat LB+C'; "
+        "default: every variant of the experiments)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument(
         "--report-only",
@@ -81,6 +87,11 @@ def run(args: argparse.Namespace) -> int:
 
     check_engine(args.world_engine)
     names = check_names(args.names)
+    variants = None
+    if args.variants is not None:
+        variants = [x.strip() for x in args.variants.split(",") if x.strip()]
+        if not variants:
+            raise ValidationError("--variants: give at least one variant label")
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
     out = Path(args.out)
@@ -101,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
             log=(lambda s: None) if args.json else print,
             report_only=args.report_only,
             world_engine=args.world_engine,
+            variants=variants,
         )
     if args.json:
         print(json.dumps(summary, default=str))

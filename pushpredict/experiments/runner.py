@@ -16,7 +16,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -91,7 +91,14 @@ def variant_settings(
     s: dict[str, Any] = {}
     if v.param is not None:
         s["param"] = v.param
-    if v.name.startswith("KDE"):
+    if v.name.startswith("HYBRID-"):  # a kernel learner on the residuals of the tuned engine
+        s.update(prof.kde_settings)
+        s.update(prof.physics_settings)
+        s.update(bandwidths="learned", contact_constraint=True, selection_budget=prof.selection_budget)
+        scales = selection.get(f"{v.label}@{train_key}") if train_key else None
+        if scales is not None:
+            s["bandwidth_scales"] = scales
+    elif v.name.startswith("KDE"):
         s.update(prof.kde_settings)
         if v.mode == "paper":
             s.update(bandwidths="rule-of-thumb", contact_constraint=False)
@@ -606,8 +613,12 @@ def run(
     log: Callable[[str], None] = print,
     report_only: bool = False,
     world_engine: str = "pybullet",
+    variants: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run experiments ``names`` under ``prof`` into ``out``; returns the aggregated results.
+
+    ``variants``: run (and report) only the variants with these labels (e.g. ``physics``,
+    ``HYBRID-KDEF-GA quat LB+C``); unknown labels raise.  Cells are shared with a full run.
 
     ``world_engine``: the physics engine simulating every dataset (the "reality"): ``pybullet``
     or ``mujoco``.  The ``physics`` baseline stays PyBullet, tuned on the training pushes.
@@ -621,14 +632,14 @@ def run(
 
     check_engine(world_engine)
     if report_only:
-        return _report_only(names, prof, out, seed=seed, log=log, world_engine=world_engine)
+        return _report_only(names, prof, out, seed=seed, log=log, world_engine=world_engine, variants=variants)
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
     cache, cells_dir = out / "cache", out / "cells"
     cells_dir.mkdir(exist_ok=True)
     _check_world_engine(out, world_engine)
     report.write_json(out / "world.json", {"world_engine": world_engine})
-    exps = [build(n, prof, seed, world_engine) for n in names]
+    exps = [only_variants(build(n, prof, seed, world_engine), variants) for n in names]
     all_variants = {v for e in exps for v in e.variants}
     sel_path = out / "selection.json"
     if sel_path.exists():
@@ -704,6 +715,7 @@ def _report_only(
     seed: int,
     log: Callable[[str], None],
     world_engine: str = "pybullet",
+    variants: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     from pushpredict.experiments import report
     from pushpredict.experiments.spec import build
@@ -719,7 +731,7 @@ def _report_only(
     paths: dict[DataSpec, Path] = {}
     _check_world_engine(out, world_engine)
     for name in names:
-        e = build(name, prof, seed, world_engine)
+        e = only_variants(build(name, prof, seed, world_engine), variants)
         specs = (*e.pool, *e.train, *e.test)
         if not all(dataset_path(s, cache).exists() for s in specs):
             unfinished.append(name)
@@ -750,6 +762,18 @@ def _report_only(
         "versions": report.versions(),
     }
     return report.write_all(out, done, results, manifest)
+
+
+def only_variants(exp: Experiment, labels: Sequence[str] | None) -> Experiment:
+    """``exp`` with only the variants labelled ``labels`` (all for None); a label no experiment
+    variant has raises (with the experiment's labels)."""
+    if labels is None:
+        return exp
+    have = [v.label for v in exp.variants]
+    unknown = [x for x in labels if x not in have]
+    if unknown:
+        raise ValidationError(f"--variants: {exp.name} has no variant {unknown} (it has: {', '.join(have)})")
+    return replace(exp, variants=tuple(v for v in exp.variants if v.label in labels))
 
 
 def check_names(names: Sequence[str]) -> list[str]:

@@ -4,7 +4,8 @@ Experiments
 -----------
 - ``L1`` polyflap, ``L2`` box, ``L3`` cylinder: forward pushes; learning curves over the
   training sizes of Tables III-VIII; every predictor variant of the tables plus
-  ``physics``, ``static`` and ``attached``; 10-fold cross-validation.
+  ``physics``, ``static`` and ``attached``, and the hybrid ``HYBRID-KDEF-GA quat LB+C``
+  (also in R1); 10-fold cross-validation.
 - ``A``: train on forward polyflap pushes, test on backward pushes.
 - ``S1``: train on forward polyflap pushes, test on forward box pushes.
 - ``S2``: train on box and cylinder pushes, test on the double cylinder.
@@ -144,6 +145,8 @@ def generalisation_variants() -> list[Variant]:
 
 #: this project's variants beside the paper's (learned bandwidths + contact constraint)
 LEARNED_VARIANTS = (Variant("KDEF-GA", "quat", "learned"),)
+#: the hybrids (the tuned PyBullet engine corrected by a learned residual model, rig_sim.hybrid), in L1-L3 and R1
+HYBRID_VARIANTS = (Variant("HYBRID-KDEF-GA", "quat", "learned"),)
 
 
 @dataclass(frozen=True)
@@ -277,7 +280,7 @@ def _build(name: str, prof: Profile, seed: int) -> Experiment:
             DataSpec(objects[name], "forward", _pool_size(s, folds), seed + 100 * (i + 1) + _obj_seed(name))
             for i, s in enumerate(sizes)
         )
-        return Experiment(name, f"forward pushes on a {objects[name]}", lv, sizes=sizes, pool=pool,
+        return Experiment(name, f"forward pushes on a {objects[name]}", (*lv, *HYBRID_VARIANTS), sizes=sizes, pool=pool,
                           train_key=f"{objects[name]}-forward")
     if name == "A":
         return Experiment(
@@ -322,7 +325,7 @@ def _build(name: str, prof: Profile, seed: int) -> Experiment:
         )
     if name == "R1":
         # physics replays the recorded pusher (its 4.7 mm radius) in PyBullet, tuned per training fold
-        return Experiment("R1", "real MIT MCube pushes, per shape", gv, real=True)
+        return Experiment("R1", "real MIT MCube pushes, per shape", (*gv, *HYBRID_VARIANTS), real=True)
     if name == "R2":
         # physics is left out of the leave-one-shape-out check (its replay is tuned per shape, R1);
         # the LB+C variant chooses its bandwidths in each fit

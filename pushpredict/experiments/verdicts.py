@@ -16,6 +16,9 @@ favours the learners; the verdicts say so rather than correct for it.
   ``physics`` there (H1 on real data).
 - R2 (not one of the paper's), per held-out MIT shape: the best learner on that shape
   against ``static``; supported if better on all shapes but at most one (3 of 4).
+- HYB (not one of the paper's; issue 19), per L experiment: the best hybrid (``HYBRID-*``) against
+  ``physics`` and against the best pure learner; supported if better than both in at least two of
+  the three.
 - H2 (A) and H3 (each of S1-S3): learner against ``static`` (it predicts
   something useful on the new action or shape) and against ``physics``;
   supported where it is better than ``static`` and not worse than ``physics``
@@ -35,6 +38,10 @@ LEARNED = ("KDEF", "KDE", "LWPR")
 
 def _is_learned(label: str) -> bool:
     return label.split()[0].split("-")[0] in LEARNED
+
+
+def _is_hybrid(label: str) -> bool:
+    return label.startswith("HYBRID-")
 
 
 def _per_push(cells: Sequence[Mapping[str, Any]], label: str, size: int | None) -> dict[tuple[int, int], float]:
@@ -76,10 +83,23 @@ def paired(cells: Sequence[Mapping[str, Any]], a: str, b: str, size: int | None)
     }
 
 
-def best_learner(rows: Sequence[Mapping[str, Any]], size: int) -> str | None:
-    """The learned variant with the lowest mean ``E_av^norm`` at ``size``."""
-    cand = [r for r in rows if int(r["size"]) == size and _is_learned(r["label"]) and math.isfinite(r["E_av_norm"])]
+def best_learner(rows: Sequence[Mapping[str, Any]], size: int, *, hybrid: bool = False) -> str | None:
+    """The learned variant (``hybrid``: the hybrid) with the lowest mean ``E_av^norm`` at ``size``."""
+    kind = _is_hybrid if hybrid else _is_learned
+    cand = [r for r in rows if int(r["size"]) == size and kind(r["label"]) and math.isfinite(r["E_av_norm"])]
     return min(cand, key=lambda r: r["E_av_norm"])["label"] if cand else None
+
+
+def _compare_hybrid(rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]],
+                    *, all_sizes: bool = False) -> dict[str, Any]:
+    """The best hybrid against ``physics`` and the best pure learner at the largest size."""
+    size = max(int(r["size"]) for r in rows)
+    hyb, learner = best_learner(rows, size, hybrid=True), best_learner(rows, size)
+    sz = None if all_sizes else size
+    res: dict[str, Any] = {"size": "all" if all_sizes else size, "hybrid": hyb}
+    res["physics"] = paired(cells, hyb, "physics", sz) if hyb else {"outcome": "no data"}
+    res["learner"] = paired(cells, hyb, learner, sz) if hyb and learner else {"outcome": "no data"}
+    return res
 
 
 def _compare(summary_rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]],
@@ -103,6 +123,14 @@ def verdicts(summary: Mapping[str, Sequence[Mapping[str, Any]]],
     if h1:
         wins = sum(1 for v in h1.values() if v["physics"]["outcome"] == "better")
         out["H1"] = {"experiments": h1, "supported": wins >= 2, "rule": "learner better than physics in >= 2 of L1-L3"}
+
+    hyb = {e: _compare_hybrid(summary[e], cells[e]) for e in ("L1", "L2", "L3")
+           if e in summary and any(_is_hybrid(r["label"]) for r in summary[e])}
+    if hyb:
+        wins = sum(1 for v in hyb.values()
+                   if v["physics"]["outcome"] == "better" and v["learner"]["outcome"] == "better")
+        out["HYB"] = {"experiments": hyb, "supported": wins >= 2,
+                      "rule": "hybrid better than physics and the best pure learner in >= 2 of L1-L3"}
 
     def useful(v: Mapping[str, Any]) -> bool:
         return bool(v["static"]["outcome"] == "better" and v["physics"]["outcome"] != "worse")
@@ -162,14 +190,15 @@ def markdown(v: Mapping[str, Any]) -> str:
     names = {"H1": "H1: learning beats a tuned physics engine", "H2": "H2: generalisation to new actions (A)",
              "H3": "H3: generalisation to new shapes (S1-S3)", "R1": "(real data, R1) learning predicts real pushes",
              "H1-real": "H1 on real data (R1): learning beats a tuned physics engine",
-             "R2": "(real data, R2) learning predicts real pushes of a shape it has not seen"}
+             "R2": "(real data, R2) learning predicts real pushes of a shape it has not seen",
+             "HYB": "(issue 19) the hybrid beats the tuned engine and the best pure learner"}
     lines = ["| hypothesis | verdict | the numbers (E_av^norm, largest training size) |", "|---|---|---|"]
     for h, title in names.items():
         if h not in v:
             continue
         parts = []
         for e, comp in v[h]["experiments"].items():
-            bs = [_line(comp[b]) for b in ("physics", "static") if b in comp]
+            bs = [_line(comp[b]) for b in ("physics", "static", "learner") if isinstance(comp.get(b), dict)]
             parts.append(f"{e} (N = {comp['size']}): " + "; ".join(bs))
         verdict = "**supported**" if v[h]["supported"] else "**not supported**"
         if "wins" in v[h]:

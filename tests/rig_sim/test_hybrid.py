@@ -1,0 +1,197 @@
+"""HYBRID-KDEF-GA: the tuned engine plus a learned residual, against the engine alone; files, bad inputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pushpredict_core.episode import Episode
+from pushpredict_core.errors import ValidationError
+from pushpredict_core.features import Pose
+from pushpredict_core.metrics import push_errors, step_errors
+from pushpredict_core.modelfile import load_model, save_model
+from pushpredict_core.predictors.base import get_predictor_class, make_predictor
+from pushpredict_data.bags import write_episodes
+from pushpredict_data.plugins import load_plugins
+from rig_sim.objects import resting_height
+from rig_sim.replay import replay
+from rig_sim.world import ObjectPhysics, load_world
+
+load_plugins()
+
+#: the engine is held at a lateral friction of 0.2; the data come from the same engine at 0.8
+WRONG = {"grid": "smoke", "lateral_friction": [0.2], "spinning_friction": [0.02], "tune_episodes": 2}
+FAST = {"m_max": 30, "bandwidths": "rule-of-thumb"}
+
+
+#: lateral offsets (m) of the straight pushes, and their directions (deg from +x)
+OFFSETS = (-0.02, 0.02, -0.01, 0.01, 0.0, 0.015)
+ANGLES = (25.0, -25.0, 20.0, -20.0, 22.0, -18.0)
+
+
+def _line_episode(offset: float, angle: float, phys: ObjectPhysics) -> Episode:
+    """A straight push of the box at 4 cm height (1 s still, 8 s at 2.5 cm/s, 1 s still; 15 Hz), the
+    box's motion replayed by the nominal engine with ``phys``."""
+    world = load_world()
+    shape = world.object("box").shape
+    t = np.arange(151) / 15.0
+    d = np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle)), 0.0])
+    s = np.clip(t - 1.0, 0.0, 8.0) * 0.025
+    start = np.array([0.4, offset, 0.04]) - (0.05 + 0.015 + 0.02) * d
+    finger = start + s[:, None] * d
+    fq = np.tile([0.0, 0.0, 0.0, 1.0], (151, 1))
+    p0, q0 = np.array([0.4, 0.0, resting_height(shape)]), np.array([0.0, 0.0, 0.0, 1.0])
+    pos, quat = replay(shape, finger, p0, q0, phys)
+    return Episode(stamps=t, finger_pos=finger, finger_quat=fq, object_pos=pos, object_quat=quat, object_id="box",
+                   shape=shape, kind="forward", source="test", object_pos_exact=pos, object_quat_exact=quat)
+
+
+@pytest.fixture(scope="module")
+def data() -> list[Episode]:
+    """Six straight pushes of a box whose friction is 0.8 (the engine's held at 0.2 below)."""
+    phys = ObjectPhysics(mass=load_world().object("box").nominal_mass, lateral_friction=0.8,
+                         spinning_friction=0.02)
+    return [_line_episode(o, a, phys) for o, a in zip(OFFSETS, ANGLES, strict=True)]
+
+
+def _rollout(m: Any, ep: Episode) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    p, q, c = m.rollout(ep.finger_pos, ep.finger_quat, ep.object_pos[0], ep.object_quat[0], rng=3)
+    return p[0], q[0], c[0]
+
+
+def _error(ep: Episode, p: np.ndarray, q: np.ndarray) -> float:
+    pts = ep.shape.sample_points(100, rng=np.random.default_rng(0))
+    e, r = step_errors(ep.object_pos, ep.object_quat, p, q, pts)
+    return push_errors(e, r).e_av_norm
+
+
+def test_without_relevant_data_the_hybrid_is_the_engine(data: list[Episode]) -> None:
+    """A correction that finds no training sample within its cut-off leaves every step to the
+    engine: the rollout is the physics baseline's, bit for bit, with confidence 0."""
+    phys = make_predictor("physics", **WRONG).fit(data[:2])
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, max_distance=1e-3).fit(data[:2])
+    assert hyb.tuned_ == phys.tuned_
+    for ep in data[3:]:
+        p, q, c = _rollout(hyb, ep)
+        rp, rq, _rc = _rollout(phys, ep)
+        np.testing.assert_array_equal(p, rp)
+        np.testing.assert_allclose(np.abs(np.sum(q * rq, axis=1)), 1.0, atol=1e-12)  # signs canonicalised
+        assert np.all(c[1:] == 0.0)
+
+
+def test_a_hybrid_of_a_wrongly_tuned_engine_corrects_towards_the_data(data: list[Episode]) -> None:
+    """Trained on pushes of a box with 4x the engine's friction, the hybrid predicts the held-out
+    pushes better than the engine alone."""
+    train, test = data[:4], data[4:]
+    phys = make_predictor("physics", **WRONG).fit(train)
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(train)
+    e_phys = [_error(ep, *_rollout(phys, ep)[:2]) for ep in test]
+    e_hyb = [_error(ep, *_rollout(hyb, ep)[:2]) for ep in test]
+    assert np.mean(e_hyb) < 0.7 * np.mean(e_phys), (e_hyb, e_phys)
+
+
+def test_model_file_round_trip_predicts_identically(data: list[Episode], tmp_path: Path) -> None:
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(data[:2])
+    path = save_model(tmp_path / "hyb.npz", hyb)
+    again, meta = load_model(path)
+    assert meta["predictor"] == "HYBRID-KDEF-GA" and again.tuned_ == hyb.tuned_
+    ep = data[2]
+    a, b = _rollout(hyb, ep), _rollout(again, ep)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    f, f1 = Pose(ep.finger_pos[:3], ep.finger_quat[:3]), Pose(ep.finger_pos[1:4], ep.finger_quat[1:4])
+    o = Pose(ep.object_pos[:3], ep.object_quat[:3])
+    s1, c1 = hyb.sample(f, f1, o, 4, np.random.default_rng(1))
+    s2, c2 = again.sample(f, f1, o, 4, np.random.default_rng(1))
+    assert s1.p.shape == (3, 4, 3) and s1.q.shape == (3, 4, 4)
+    np.testing.assert_array_equal(s1.p, s2.p)
+    np.testing.assert_array_equal(c1, c2)
+
+
+def test_sample_without_relevant_data_gives_the_engine_proposal(data: list[Episode]) -> None:
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, max_distance=1e-3).fit(data[:1])
+    ep = data[1]
+    f, f1 = Pose(ep.finger_pos[:2], ep.finger_quat[:2]), Pose(ep.finger_pos[1:3], ep.finger_quat[1:3])
+    o = Pose(ep.object_pos[:2], ep.object_quat[:2])
+    s, c = hyb.sample(f, f1, o, 3, np.random.default_rng(0))
+    prop = hyb.engine_.propose(hyb, f, f1, o)
+    np.testing.assert_allclose(s.p, np.broadcast_to(prop.p[:, None], s.p.shape), atol=1e-12)
+    assert np.all(c == 0.0)
+
+
+def _state(data: list[Episode]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    return make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(data[:1]).get_state()
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda m: m["state"]["engine"]["tuned"].update(lateral_friction=-1.0), "tuned lateral_friction"),
+        (lambda m: m["state"]["engine"]["tuned"].pop("restitution"), "tuned engine parameters missing"),
+        (lambda m: m["state"]["engine"].update(rate_hz=7.0), "does not divide"),
+        (lambda m: m["state"]["engine"].update(finger_radius=2.0), "finger_radius"),
+        (lambda m: m["state"].pop("engine"), "no engine parameters"),
+        (lambda m: m["state"].update(factors=["global"]), "factors"),
+    ],
+)
+def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) -> None:
+    arrays, meta = _state(data)
+    edit(meta)
+    with pytest.raises(ValidationError, match=match):
+        get_predictor_class("HYBRID-KDEF-GA").from_state(arrays, meta)
+
+
+@pytest.mark.parametrize(
+    ("settings", "match"),
+    [
+        ({"estimator": "median"}, "estimator"),
+        ({"prior_weight": -1.0}, "prior_weight"),
+        ({"prior_weight": True}, "prior_weight"),
+        ({"grid": "huge"}, "unknown grid"),
+        ({"lateral_friction": [-0.1]}, "finite and >= 0"),
+        ({"tune_episodes": 0}, "tune_episodes"),
+        ({"param": "matrix"}, "param"),
+    ],
+)
+def test_bad_settings_are_refused(data: list[Episode], settings: dict[str, Any], match: str) -> None:
+    with pytest.raises(ValidationError, match=match):
+        make_predictor("HYBRID-KDEF-GA", **{**WRONG, **FAST, **settings}).fit(data[:1])
+
+
+def test_episodes_of_another_rate_are_refused(data: list[Episode]) -> None:
+    ep = data[0]
+    uneven = replace(ep, stamps=ep.stamps * np.linspace(1.0, 1.5, ep.stamps.size))
+    with pytest.raises(ValidationError, match="constant rate"):
+        make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit([uneven])
+    slow = replace(ep, stamps=ep.stamps * 15.0 / 7.0)  # 7 Hz does not divide 240 Hz
+    with pytest.raises(ValidationError, match="does not divide"):
+        make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit([slow])
+
+
+def test_cli_trains_evaluates_and_refuses_bad_settings(data: list[Episode], tmp_path: Path) -> None:
+    bag = tmp_path / "box.mcap"
+    write_episodes(bag, data[:2])
+    cli = [sys.executable, "-m", "pushpredict.cli"]
+    model = tmp_path / "hyb.npz"
+    r = subprocess.run([*cli, "train", "--predictor", "HYBRID-KDEF-GA", "--param", "quat", "--bandwidths",
+                        "rule-of-thumb", "--set", 'grid="smoke"', "--set", "lateral_friction=[0.5]",
+                        "--set", "tune_episodes=1", "--data", str(bag), "--out", str(model)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run([*cli, "evaluate", "--model", str(model), "--data", str(bag), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)  # evaluate --json: the scores
+    r = subprocess.run([*cli, "train", "--predictor", "HYBRID-KDEF-GA", "--param", "quat", "--set",
+                        "prior_weight=-3", "--data", str(bag), "--out", str(tmp_path / "bad.npz")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.strip().splitlines() if "pybullet build time" not in ln]  # PyBullet's import line
+    assert len(err) == 1 and "prior_weight must be in" in err[0]
