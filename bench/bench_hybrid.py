@@ -6,8 +6,9 @@ predictors are fitted on the same training pushes with the `quick` profile's
 settings (kernel: m_max 50, population 16, generations 10, learned bandwidths
 within ``--budget`` s; physics: the `quick` grid on 4 tuning pushes), then
 each rolls out the same held-out push (150 steps) ``--repeat`` times; the
-median wall time of one rollout is printed with the ratio to ``physics`` and
-to ``KDEF-GA`` measured in the same run, and each predictor's E_av^norm on
+median wall and CPU time of one rollout are printed with the ratios (of CPU
+time: the machine may be shared) to ``physics`` and to ``KDEF-GA`` measured in
+the same run, and each predictor's E_av^norm on
 the held-out pushes.  ``HYBRID-KDEF-GA mode`` is the hybrid with the
 optimiser's mode instead of the kernel-weighted mean residual.
 
@@ -66,25 +67,27 @@ def main() -> None:
     models["HYBRID-KDEF-GA mode"] = mode
     ep = test[0]
     times: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     for label, m in models.items():
-        ts = []
+        ts, cs = [], []
         for r in range(args.repeat):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             m.rollout(ep.finger_pos, ep.finger_quat, ep.object_pos[0], ep.object_quat[0], rng=r)
             ts.append(time.perf_counter() - t)
-        times[label] = median(ts)
+            cs.append(time.process_time() - c)
+        times[label], cpu[label] = median(ts), median(cs)
     pts = ep.shape.sample_points(100, rng=np.random.default_rng(0))
-    print(f"\none {ep.n_steps}-step rollout, median of {args.repeat} (wall s), "
+    print(f"\none {ep.n_steps}-step rollout, median of {args.repeat} (wall and CPU s; ratios of CPU time), "
           f"and E_av^norm on {len(test)} held-out pushes")
-    print(f"{'predictor':24s} {'rollout s':>10s} {'/ physics':>10s} {'/ KDEF-GA':>10s} {'E_av^norm':>10s}")
+    print(f"{'predictor':24s} {'wall s':>8s} {'CPU s':>8s} {'/ physics':>10s} {'/ KDEF-GA':>10s} {'E_av^norm':>10s}")
     for label, m in models.items():
         errs = []
         for e in test:
             p, q, _c = m.rollout(e.finger_pos, e.finger_quat, e.object_pos[0], e.object_quat[0], rng=0)
             et, rt = step_errors(e.truth_pos, e.truth_quat, p[0], q[0], pts)
             errs.append(push_errors(et, rt).e_av_norm)
-        print(f"{label:24s} {times[label]:10.3f} {times[label] / times['physics']:10.2f} "
-              f"{times[label] / times['KDEF-GA']:10.2f} {np.mean(errs):10.3f}")
+        print(f"{label:24s} {times[label]:8.3f} {cpu[label]:8.3f} {cpu[label] / cpu['physics']:10.2f} "
+              f"{cpu[label] / cpu['KDEF-GA']:10.2f} {np.mean(errs):10.3f}")
 
 
 if __name__ == "__main__":

@@ -62,18 +62,19 @@ PHYSICS_SETTINGS = ("grid", "lateral_friction", "spinning_friction", "rolling_fr
 
 
 def episode_rate(episodes: Sequence[Episode]) -> float:
-    """The recording rate (Hz) of the episodes, from their stamps; all must share it (within 1 %)."""
+    """The recording rate (Hz) of the episodes: from their stamps (which must be evenly spaced within
+    1 %), rounded to 1 mHz (stamps of real data are floats: 1 / 0.0666666 s is 15 Hz); all must share it."""
     rates = []
     for i, ep in enumerate(episodes):
         dt = np.diff(ep.stamps)
         med = float(np.median(dt))
         if not (med > 0 and np.all(np.abs(dt - med) <= 0.01 * med)):
             raise ValidationError(f"hybrid: episode {i} is not sampled at a constant rate (resample it first)")
-        rates.append(1.0 / med)
+        rates.append(float(np.round(1.0 / med, 3)))
     r = float(np.median(rates))
-    if any(abs(x - r) > 0.01 * r for x in rates):
-        raise ValidationError(f"hybrid: the episodes have different rates ({min(rates):.3g}-{max(rates):.3g} Hz)")
-    return float(np.round(r, 6))
+    if any(x != r for x in rates):
+        raise ValidationError(f"hybrid: the episodes have different rates ({min(rates):.6g}-{max(rates):.6g} Hz)")
+    return r
 
 
 def nominal_physics(object_id: str, shape: Shape, tuned: dict[str, float]) -> ObjectPhysics:

@@ -193,6 +193,9 @@ def info_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], measure: str)
         if _learned(lb) and level is not None and level[1] in levels:
             cells = ["" if lv != level[1] else fmt(r[measure], r[measure + "_se"]) for lv in levels]
             lines.append(f"| {lb} | " + " | ".join(cells) + " |")
+    for lb, r in by.items():  # the hybrids: global and agent inputs plus the engine's proposal
+        if lb.startswith("HYBRID-"):
+            lines.append(f"| {lb} | | {fmt(r[measure], r[measure + '_se'])} | |")
     for base in ("physics", "static", "attached"):
         if base in by:
             lines.append(f"| {base} | | | {fmt(by[base][measure], by[base][measure + '_se'])} |")

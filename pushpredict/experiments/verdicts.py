@@ -98,7 +98,8 @@ def _compare_hybrid(rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[s
     sz = None if all_sizes else size
     res: dict[str, Any] = {"size": "all" if all_sizes else size, "hybrid": hyb}
     res["physics"] = paired(cells, hyb, "physics", sz) if hyb else {"outcome": "no data"}
-    res["learner"] = paired(cells, hyb, learner, sz) if hyb and learner else {"outcome": "no data"}
+    res["learner"] = (paired(cells, hyb, learner, sz) if hyb and learner
+                      else {"b": "best pure learner", "outcome": "no data"})
     return res
 
 
