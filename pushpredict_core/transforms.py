@@ -248,8 +248,16 @@ def rotate_vectors(q: FloatArray, v: FloatArray) -> FloatArray:
     """
     u = q[..., :3]
     w = q[..., 3:4]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
+    uv = _cross(u, v)
+    return v + 2.0 * (w * uv + _cross(u, uv))
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross`` of ``(..., 3)`` arrays, written out (the same products in the same order): numpy's
+    costs ~10 us per call in axis bookkeeping, which dominated one-query steps of the rollouts."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def relative(x_in_i: Transform, y_in_i: Transform) -> Transform:

@@ -34,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Sequence
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -128,10 +127,10 @@ class PyBulletEngine:
         return PyBulletEngine(self.tuned, rate_hz=self.rate_hz, finger_radius=self.finger_radius, settle=self.settle)
 
     def engine_for(self, object_id: str, shape: Shape) -> StepEngine:
-        phys = nominal_physics(object_id, shape, self.tuned)
-        key = json.dumps([shape.to_dict(), asdict(phys)], sort_keys=True, default=str)
+        key = json.dumps([object_id, shape.to_dict()], sort_keys=True, default=str)
         eng = self._engines.get(key)
         if eng is None:
+            phys = nominal_physics(object_id, shape, self.tuned)
             eng = self._engines[key] = StepEngine(shape, phys, rate_hz=self.rate_hz, world=self.world)
         return eng
 
