@@ -189,3 +189,12 @@ def test_bad_input(pos: list, quat: list, match: str) -> None:
 def test_unknown_parameterisation() -> None:
     with pytest.raises(ValidationError, match="unknown parameterisation"):
         to_vector(Transform.identity(1), "rodrigues")
+
+
+@pytest.mark.parametrize(("sa", "sb"), [((3,), (3,)), ((50, 3), (50, 3)), ((50, 7, 3), (7, 3)), ((1, 3), (9, 3))])
+def test_written_out_cross_is_numpys(sa: tuple[int, ...], sb: tuple[int, ...]) -> None:
+    from pushpredict_core.transforms import _cross
+
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=sa), rng.normal(size=sb)
+    np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))
