@@ -79,23 +79,33 @@ def main() -> None:
                 res["R1"][label] += sc
                 per_shape[shape][label] += sc
             print(f"[R1] {shape} fold {k}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
+            dump(args.out, vars(args), res, per_shape, vs)
         others = [e for e in eps if e.object_id != shape]
         for label, (name, s) in vs.items():
             m = make_predictor(name, **s).fit(others)  # rollout_episodes predicts for the held-out shape
             res["R2"][label] += scores(m, mine, args.seed)
         print(f"[R2] held out {shape}: done ({time.perf_counter() - t0:.0f} s)", flush=True)
+        dump(args.out, vars(args), res, per_shape, vs)
+    print(json.dumps(dump(args.out, vars(args), res, per_shape, vs), indent=1))
+
+
+def dump(out: str, settings: dict[str, Any], res: dict[str, dict[str, list[float]]],
+         per_shape: dict[str, dict[str, list[float]]], vs: dict[str, Any]) -> dict[str, Any]:
+    """Write the results so far (means, paired differences, per push) to ``out``; returns the summary."""
     summary: dict[str, Any] = {}
     for exp, by in res.items():
+        if not by["static"]:
+            continue
         summary[exp] = {v: {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / math.sqrt(len(x))), "n": len(x)}
                         for v, x in by.items()}
         for v in vs:
             if v != "HYBRID-KDEF-GA":
                 d, se = paired(by["HYBRID-KDEF-GA"], by[v])
                 summary[exp][f"HYBRID-KDEF-GA - {v}"] = {"diff": d, "se": se}
-    summary["R1 per shape"] = {sh: {v: float(np.mean(x)) for v, x in d.items()} for sh, d in per_shape.items()}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"settings": vars(args), "summary": summary, "per_push": res}, indent=1))
-    print(json.dumps(summary, indent=1))
+    summary["R1 per shape"] = {sh: {v: float(np.mean(x)) for v, x in d.items() if x} for sh, d in per_shape.items()}
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps({"settings": settings, "summary": summary, "per_push": res}, indent=1))
+    return summary
 
 
 if __name__ == "__main__":
