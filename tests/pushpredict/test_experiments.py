@@ -141,6 +141,21 @@ def test_bad_names_and_profiles() -> None:
         profile("huge")
 
 
+def test_variants_subset_and_unknown_labels(tmp_path: Path) -> None:
+    from pushpredict.experiments.runner import only_variants
+
+    exp = build("L2", profile("smoke"))
+    sub = only_variants(exp, ["physics", "HYBRID-KDEF-GA quat LB+C"])
+    assert [v.label for v in sub.variants] == ["physics", "HYBRID-KDEF-GA quat LB+C"]
+    assert only_variants(exp, None) is exp
+    r = subprocess.run([sys.executable, "-m", "pushpredict.cli", "experiment", "L2", "--profile", "smoke", "--out",
+                        str(tmp_path / "run"), "--variants", "physics,KDEF-Z quat"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.strip().splitlines() if "pybullet build time" not in ln]
+    assert len(err) == 1 and "has no variant ['KDEF-Z quat']" in err[0]
+
+
 def test_lwpr_folds_run_as_one_tree(tmp_path: Path, smoke_all: Path) -> None:
     """The folds of an LWPR variant form one group, trained by tree cross-validation; each
     fold's model trains on exactly the other folds."""

@@ -158,3 +158,25 @@ def test_info_table_keeps_the_lb_c_variant_apart_from_the_papers() -> None:
     assert kdef.split(" | ")[2].startswith("0.500±0.000 (paper ")  # the paper's own figure beside it
     assert "| KDEF-GA quat LB+C |  | 0.250±0.000 |  |" in lines
     assert "| static | | | 0.750±0.000 |" in lines
+
+
+def test_hybrid_verdict_needs_physics_and_the_best_learner_beaten_in_two_of_three() -> None:
+    rng = np.random.default_rng(11)
+    x = rng.uniform(0.5, 1.0, 40)
+    h = "HYBRID-KDEF-GA quat LB+C"
+
+    def exp(name: str, hyb: np.ndarray) -> list[dict]:
+        return _cells(name, {"KDEF-GA quat": x + 0.1, "KDEF-G quat": x + 0.05, h: hyb, "physics": x})
+
+    cells = {"L1": exp("L1", x - 0.2), "L2": exp("L2", x - 0.2), "L3": exp("L3", x + 0.3)}
+    v = verdicts({e: aggregate(c) for e, c in cells.items()}, cells)
+    assert v["HYB"]["supported"]
+    l1 = v["HYB"]["experiments"]["L1"]
+    assert l1["hybrid"] == h and l1["learner"]["b"] == "KDEF-G quat"  # the best pure learner
+    assert [v["HYB"]["experiments"][e]["physics"]["outcome"] for e in ("L1", "L2", "L3")] == [
+        "better", "better", "worse"]
+    assert v["H1"]["experiments"]["L1"]["learner"] == "KDEF-G quat"  # H1 never picks the hybrid
+    cells["L2"] = exp("L2", x + 0.02)  # no better than physics now: one experiment of three left
+    v = verdicts({e: aggregate(c) for e, c in cells.items()}, cells)
+    assert not v["HYB"]["supported"]
+    assert "(issue 19) the hybrid beats" in markdown(v)
