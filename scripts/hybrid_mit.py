@@ -5,7 +5,7 @@ bandwidths): per shape of ``bags/mit-abs-sample.mcap``, ``--folds``-fold cross-v
 each shape a model trained on the other three shapes' pushes and tested on it.  Variants:
 ``physics`` (quick grid, 4 tuning pushes), ``HYBRID-KDEF-GA`` and ``KDEF-GA`` (quat, learned
 bandwidths within ``--budget`` s, contact constraint; the quick profile's kernel settings),
-``static``.  Scored against the observed poses (real data), E_av^norm per push; prints the means
+``static``; the kernel models get the data's finger radius, as the experiment runner sets it.  Scored against the observed poses (real data), E_av^norm per push; prints the means
 and the paired differences hybrid minus each other variant with their standard errors, and
 writes everything to ``--out`` (JSON).
 
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from pushpredict.evaluation import push_scores, rollout_episodes
+from pushpredict.evaluation import data_finger_radius, push_scores, rollout_episodes
 from pushpredict_core.predictors.base import make_predictor
 from pushpredict_data.bags import read_episodes
 from pushpredict_data.plugins import load_plugins
@@ -61,6 +61,11 @@ def main() -> None:
     eps = read_episodes(args.bag)
     shapes = sorted({e.object_id for e in eps})
     vs = variants(args.budget)
+    radius = data_finger_radius(eps)  # the MIT pusher (4.7 mm), as the runner and the CLI set it
+    if radius is not None:
+        for name, s in vs.values():
+            if name != "physics" and name != "static":
+                s["finger_radius"] = radius
     res: dict[str, dict[str, list[float]]] = {"R1": {v: [] for v in vs}, "R2": {v: [] for v in vs}}
     per_shape: dict[str, dict[str, list[float]]] = {}
     t0 = time.perf_counter()
