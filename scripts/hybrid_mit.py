@@ -5,7 +5,8 @@ bandwidths): per shape of ``bags/mit-abs-sample.mcap``, ``--folds``-fold cross-v
 each shape a model trained on the other three shapes' pushes and tested on it.  Variants:
 ``physics`` (quick grid, 4 tuning pushes), ``HYBRID-KDEF-GA`` and ``KDEF-GA`` (quat, learned
 bandwidths within ``--budget`` s, contact constraint; the quick profile's kernel settings),
-``static``; the kernel models get the data's finger radius, as the experiment runner sets it.  Scored against the observed poses (real data), E_av^norm per push; prints the means
+``static``; the kernel models get the data's finger radius, as the experiment runner sets it.
+Scored against the observed poses (real data), E_av^norm per push; prints the means
 and the paired differences hybrid minus each other variant with their standard errors, and
 writes everything to ``--out`` (JSON).
 
