@@ -29,6 +29,7 @@ import yaml
 
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.metrics import push_errors, step_errors
+from pushpredict_core.push import RECORD_HZ, StraightPush
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -112,7 +113,6 @@ def run_pushes(
 ) -> list[dict[str, Any]]:
     """The push loop: reset, predict, push, score. Returns one record per push."""
     from pushpredict_ros.clients import prediction_json
-    from pushpredict_ros.conversions import StraightPush
     from rig_sim.protocol import sample_push
     from rig_sim.world import load_world
 
@@ -264,7 +264,7 @@ def _plots(
                 ax.plot(s[:, 0], s[:, 1], color=color, lw=0.8, label=label)
         ax.plot(fpos[: k + 1, 0], fpos[: k + 1, 1], color="tab:red", lw=1)
         ax.plot(fpos[k, 0], fpos[k, 1], "o", color="tab:red", ms=4)
-        ax.set_title(f"t = {k / 15:.1f} s", fontsize=8)
+        ax.set_title(f"t = {k / RECORD_HZ:.1f} s", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.shapes import Shape
 from pushpredict_core.transforms import Transform, canonical_quat, check_positions, check_quaternions
 
@@ -30,7 +31,6 @@ FloatArray = NDArray[np.float64]
 
 PUSH_KINDS = ("forward", "backward", "down", "real", "unknown")
 MIN_STEPS = 2
-DEFAULT_RATE_HZ = 15.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,7 +242,7 @@ def interpolate_poses(
     return new_pos, new_quat
 
 
-def resample(ep: Episode, rate_hz: float = DEFAULT_RATE_HZ, *, n_steps: int | None = None) -> Episode:
+def resample(ep: Episode, rate_hz: float = RECORD_HZ, *, n_steps: int | None = None) -> Episode:
     """Resample an episode to a fixed rate (default 15 Hz as in the paper), slerping rotations.
 
     The new stamps start at the first stamp; ``n_steps`` (optional) fixes the

@@ -1,6 +1,7 @@
 """Push datasets as rosbag2 (MCAP by default; sqlite3 bags are read too).
 
-The schema is documented in ``docs/bags.md``.  Written and read with the
+The schema is documented in ``docs/bags.md``; the topic names are
+:mod:`pushpredict_data.names`'.  Written and read with the
 pure-Python ``rosbags`` library, so no ROS installation is needed.
 
 Topics
@@ -36,27 +37,29 @@ from numpy.typing import NDArray
 from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, PushPredictError, ValidationError
 from pushpredict_core.shapes import shape_from_dict
+from pushpredict_data.names import (
+    CAMERA_IMAGE,
+    CAMERA_INFO,
+    EPISODE_MARKER,
+    FINGER_POSE,
+    JOINT_STATES,
+    OBJECT_POSE,
+    OBJECT_POSE_EXACT,
+    TABLE_FRAME,
+)
 from pushpredict_data.outputs import is_bag_folder
 
 SCHEMA_VERSION = 1
-TOPIC_EPISODE = "/pushpredict/episode"
-TOPIC_FINGER = "/pushpredict/finger_pose"
-TOPIC_OBJECT = "/pushpredict/object_pose"
-TOPIC_OBJECT_EXACT = "/pushpredict/object_pose_exact"
-TOPIC_JOINTS = "/joint_states"
-TOPIC_IMAGE = "/camera/image_raw"
-TOPIC_CAMINFO = "/camera/camera_info"
-TABLE_FRAME = "table"
 EPISODE_GAP_S = 1.0
 
 _TYPES = {
-    TOPIC_EPISODE: "std_msgs/msg/String",
-    TOPIC_FINGER: "geometry_msgs/msg/PoseStamped",
-    TOPIC_OBJECT: "geometry_msgs/msg/PoseStamped",
-    TOPIC_OBJECT_EXACT: "geometry_msgs/msg/PoseStamped",
-    TOPIC_JOINTS: "sensor_msgs/msg/JointState",
-    TOPIC_IMAGE: "sensor_msgs/msg/Image",
-    TOPIC_CAMINFO: "sensor_msgs/msg/CameraInfo",
+    EPISODE_MARKER: "std_msgs/msg/String",
+    FINGER_POSE: "geometry_msgs/msg/PoseStamped",
+    OBJECT_POSE: "geometry_msgs/msg/PoseStamped",
+    OBJECT_POSE_EXACT: "geometry_msgs/msg/PoseStamped",
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    CAMERA_IMAGE: "sensor_msgs/msg/Image",
+    CAMERA_INFO: "sensor_msgs/msg/CameraInfo",
 }
 
 
@@ -150,16 +153,16 @@ class BagWriter:
             "time_shift": shift,
         }
         t0 = float(ep.stamps[0]) + shift
-        self._write(TOPIC_EPISODE, t0, String(data=json.dumps(start)))
+        self._write(EPISODE_MARKER, t0, String(data=json.dumps(start)))
         for k, t in enumerate(ep.stamps):
             ts = float(t) + shift
-            self._write(TOPIC_FINGER, ts, self._pose_msg(ts, ep.finger_pos[k], ep.finger_quat[k]))
-            self._write(TOPIC_OBJECT, ts, self._pose_msg(ts, ep.object_pos[k], ep.object_quat[k]))
+            self._write(FINGER_POSE, ts, self._pose_msg(ts, ep.finger_pos[k], ep.finger_quat[k]))
+            self._write(OBJECT_POSE, ts, self._pose_msg(ts, ep.object_pos[k], ep.object_quat[k]))
             if ep.object_pos_exact is not None and ep.object_quat_exact is not None:
                 msg = self._pose_msg(ts, ep.object_pos_exact[k], ep.object_quat_exact[k])
-                self._write(TOPIC_OBJECT_EXACT, ts, msg)
+                self._write(OBJECT_POSE_EXACT, ts, msg)
         t1 = float(ep.stamps[-1]) + shift
-        self._write(TOPIC_EPISODE, t1, String(data=json.dumps({"event": "end", "episode": idx, "steps": ep.n_steps})))
+        self._write(EPISODE_MARKER, t1, String(data=json.dumps({"event": "end", "episode": idx, "steps": ep.n_steps})))
         self._next_free = t1
         self._n_episodes += 1
         return shift
@@ -176,7 +179,7 @@ class BagWriter:
             velocity=np.asarray(velocity, dtype=np.float64),
             effort=np.zeros(0),
         )
-        self._write(TOPIC_JOINTS, t, msg)
+        self._write(JOINT_STATES, t, msg)
 
     def write_image(self, t: float, rgb: NDArray[np.uint8], frame_id: str = "camera") -> None:
         T = self._ts.types
@@ -193,7 +196,7 @@ class BagWriter:
             step=3 * w,
             data=np.ascontiguousarray(rgb).reshape(-1),
         )
-        self._write(TOPIC_IMAGE, t, msg)
+        self._write(CAMERA_IMAGE, t, msg)
 
     def write_camera_info(
         self, t: float, k: NDArray[np.float64], width: int, height: int, frame_id: str = "camera"
@@ -217,7 +220,7 @@ class BagWriter:
             binning_y=0,
             roi=roi,
         )
-        self._write(TOPIC_CAMINFO, t, msg)
+        self._write(CAMERA_INFO, t, msg)
 
     def close(self) -> None:
         """Finish the bag and move it into place (atomic rename)."""
@@ -311,13 +314,13 @@ def read_episodes(path: str | Path, *, known_objects: set[str] | None = None, mi
     current: int | None = None
     try:
         topics = {c.topic for c in reader.connections}
-        if TOPIC_EPISODE not in topics:
-            raise BagError(f"{p}: no '{TOPIC_EPISODE}' topic: not a pushpredict dataset")
-        wanted = (TOPIC_EPISODE, TOPIC_FINGER, TOPIC_OBJECT, TOPIC_OBJECT_EXACT)
+        if EPISODE_MARKER not in topics:
+            raise BagError(f"{p}: no '{EPISODE_MARKER}' topic: not a pushpredict dataset")
+        wanted = (EPISODE_MARKER, FINGER_POSE, OBJECT_POSE, OBJECT_POSE_EXACT)
         conns = [c for c in reader.connections if c.topic in wanted]
         for conn, _t, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == TOPIC_EPISODE:
+            if conn.topic == EPISODE_MARKER:
                 try:
                     marker = json.loads(msg.data)
                     event, idx = marker["event"], int(marker["episode"])
@@ -339,7 +342,7 @@ def read_episodes(path: str | Path, *, known_objects: set[str] | None = None, mi
                 raise BagError(
                     f"{p}: episode {current}: pose in frame '{msg.header.frame_id}', expected '{TABLE_FRAME}'"
                 )
-            streams = {TOPIC_FINGER: partial[current].finger, TOPIC_OBJECT: partial[current].obj}
+            streams = {FINGER_POSE: partial[current].finger, OBJECT_POSE: partial[current].obj}
             streams.get(conn.topic, partial[current].exact).append(row)
     except BagError:
         raise

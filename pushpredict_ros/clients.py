@@ -27,11 +27,10 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from pushpredict_core.errors import PushPredictError, ValidationError
+from pushpredict_core.push import STILL_S, StraightPush
 from pushpredict_core.shapes import Shape, shape_from_dict
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
-    STILL_S,
-    StraightPush,
     path_arrays,
     path_msg,
     pose_arrays,

@@ -2,6 +2,7 @@
 
 Topic, service and action names are absolute (``/pushpredict/...``) so that nodes started in
 separate processes meet without remapping; each node takes its topic names as parameters too.
+They are defined once, in :mod:`pushpredict_data.names`, and re-exported here.
 """
 
 from __future__ import annotations
@@ -20,28 +21,9 @@ from rclpy.qos import (
 
 from pushpredict_core.errors import PushPredictError
 
-TABLE_FRAME = "table"
-# -- topics
-JOINT_STATES = "/joint_states"
-FINGER_POSE = "/pushpredict/finger_pose"
-OBJECT_POSE = "/pushpredict/object_pose"
-OBJECT_INFO = "/pushpredict/object_info"
-PUSH_EVENT = "/pushpredict/push_event"
-EPISODES = "/pushpredict/episodes"
-MODEL_UPDATE = "/pushpredict/model_update"
-PREDICTION = "/pushpredict/prediction"
-PREDICTED_PATH = "/pushpredict/predicted_path"
-PREDICTION_MARKERS = "/pushpredict/prediction_markers"
-CAMERA_IMAGE = "/camera/image_raw"
-CAMERA_INFO = "/camera/camera_info"
-# -- services and actions
-EXECUTE_PUSH = "/pushpredict/execute_push"
-STOP = "/pushpredict/stop"
-RESET_OBJECT = "/pushpredict/reset_object"
-PREDICT_PUSH = "/pushpredict/predict_push"
-LIST_MODELS = "/pushpredict/list_models"
-LOAD_MODEL = "/pushpredict/load_model"
-RETRAIN = "/pushpredict/retrain"
+# Topic, service, action and frame names (TABLE_FRAME, FINGER_POSE, PREDICT_PUSH, ...) are
+# owned by pushpredict_data.names and re-exported here, so nodes write ``C.FINGER_POSE``.
+from pushpredict_data.names import *  # noqa: F403
 
 #: Poses and joint states: reliable, a deep queue (the recorder needs every sample).
 STATE_QOS = QoSProfile(

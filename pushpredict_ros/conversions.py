@@ -1,15 +1,15 @@
 """Translate between ROS messages and pushpredict's core types (numpy arrays, episodes).
 
 Frames: every pose here is in the table frame (``frame_id`` ``table``, z = 0 on the table
-surface), positions in metres, quaternions ``(x, y, z, w)``. No maths beyond unpacking, except
-:func:`planned_finger_path`, the one definition of a straight push's finger trajectory that the
-arm driver executes and the predictor predicts (they must agree step for step).
+surface), positions in metres, quaternions ``(x, y, z, w)``. No maths beyond unpacking. A straight
+push's finger trajectory (what the arm driver executes and the predictor predicts) is defined once,
+in :mod:`pushpredict_core.push`; :data:`RECORD_HZ`, :data:`STILL_S`, :class:`StraightPush` and
+:func:`planned_finger_path` are re-exported from there.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,13 +26,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.metrics import transform_points
+from pushpredict_core.push import RECORD_HZ as RECORD_HZ
+from pushpredict_core.push import STILL_S, StraightPush
+from pushpredict_core.push import planned_finger_path as planned_finger_path
 from pushpredict_core.shapes import Shape, shape_from_json
+from pushpredict_data.names import TABLE_FRAME
 
 FloatArray = NDArray[np.float64]
-TABLE_FRAME = "table"
-RECORD_HZ = 15.0
-#: Seconds the finger rests at the start and at the end of a push (paper protocol: 1 s each).
-STILL_S = 1.0
 
 
 # ---------------------------------------------------------------- time
@@ -111,24 +111,6 @@ def path_arrays(path: Path) -> PathArrays:
 
 
 # ---------------------------------------------------------------- pushes
-@dataclass(frozen=True)
-class StraightPush:
-    """A straight finger push in the table frame: ``start``/``end`` ``(3,)`` m, motion ``duration`` s.
-
-    The finger rests ``still`` s at ``start``, moves at constant speed to ``end`` in
-    ``duration`` s, and rests ``still`` s at ``end`` (the paper's protocol: 1 + 8 + 1 s).
-    """
-
-    start: FloatArray
-    end: FloatArray
-    duration: float
-    still: float = STILL_S
-
-    @property
-    def total(self) -> float:
-        return self.duration + 2.0 * self.still
-
-
 def push_from_parameters(msg: PushParameters, *, still: float = STILL_S) -> StraightPush:
     """Straight push of a ``PushParameters`` message (direction normalised here).
 
@@ -167,22 +149,6 @@ def push_parameters(
     u = d / length if length > 0 else d
     msg.direction.x, msg.direction.y, msg.direction.z = (float(v) for v in u)
     return msg
-
-
-def planned_finger_path(push: StraightPush, n_steps: int, rate_hz: float = RECORD_HZ) -> FloatArray:
-    """Finger positions ``(n_steps + 1, 3)`` at ``t_k = k / rate_hz`` (table frame).
-
-    The same profile the arm driver executes: still at ``start`` for ``push.still`` s,
-    constant speed to ``end`` over ``push.duration`` s, then still at ``end``.
-    """
-    t = np.arange(n_steps + 1, dtype=float) / rate_hz
-    s = np.clip((t - push.still) / push.duration, 0.0, 1.0)
-    return push.start + np.multiply.outer(s, push.end - push.start)
-
-
-def default_horizon(push: StraightPush, rate_hz: float = RECORD_HZ) -> int:
-    """Steps covering the whole push at ``rate_hz`` (150 for the 1 + 8 + 1 s protocol)."""
-    return math.floor(push.total * rate_hz + 1e-9)
 
 
 # ---------------------------------------------------------------- episodes

@@ -15,7 +15,8 @@ default, and on the real rig): observed poses only.
 
 Dataset folder: one small MCAP bag per episode, ``episode_NNNNNN.mcap``, each written under a
 temporary name and renamed when complete (:class:`pushpredict_data.bags.BagWriter`), so killing the
-node never damages earlier episodes. :func:`read_dataset` reads such a folder (or one bag).
+node never damages earlier episodes. The format is owned by :mod:`pushpredict_data.dataset`, whose
+:func:`~pushpredict_data.dataset.read_dataset` reads such a folder (or one bag).
 """
 
 from __future__ import annotations
@@ -37,48 +38,13 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from pushpredict_core.episode import PUSH_KINDS, Episode, interpolate_poses, make_episode
-from pushpredict_core.errors import BagError, PushPredictError, ValidationError
+from pushpredict_core.errors import PushPredictError, ValidationError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
-from pushpredict_data.bags import BagWriter, read_episodes
+from pushpredict_data.bags import BagWriter
+from pushpredict_data.dataset import episode_path, next_index
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_msg, pose_arrays, stamp_to_sec
-
-EPISODE_GLOB = "episode_*.mcap"
-
-
-def episode_path(folder: Path, index: int) -> Path:
-    """File of episode ``index`` in a dataset folder."""
-    return folder / f"episode_{index:06d}.mcap"
-
-
-def dataset_files(path: str | Path) -> list[Path]:
-    """The bags of a dataset: a folder of ``episode_*.mcap`` files (sorted), or one bag."""
-    p = Path(path)
-    if p.is_dir() and not (p / "metadata.yaml").exists():
-        return sorted(p.glob(EPISODE_GLOB)) + sorted(
-            q for q in p.glob("*.mcap") if not q.name.startswith(("episode_", "."))
-        )
-    if not p.exists():
-        raise BagError(f"{p}: no such file or folder")
-    return [p]
-
-
-def read_dataset(path: str | Path) -> list[Episode]:
-    """All episodes of a dataset folder (see :func:`dataset_files`) or of one bag, in order."""
-    eps: list[Episode] = []
-    for f in dataset_files(path):
-        eps.extend(read_episodes(f))
-    return eps
-
-
-def next_index(folder: Path) -> int:
-    """One more than the highest episode index in ``folder`` (0 if none)."""
-    idx = [
-        int(p.stem.split("_")[1])
-        for p in folder.glob(EPISODE_GLOB)
-        if p.stem.split("_")[1].isdigit()
-    ]
-    return max(idx) + 1 if idx else 0
 
 
 @dataclass
@@ -168,7 +134,7 @@ class Recorder(Node):
         super().__init__("recorder", **kwargs)
         d = C.declarer(self)
         d("dataset_dir", "out/ros/dataset", "folder of episode_NNNNNN.mcap bags")
-        d("rate", 15.0, "Hz: episode sample rate")
+        d("rate", RECORD_HZ, "Hz: episode sample rate")
         d("finger_pose_topic", C.FINGER_POSE, "input topic, finger tip PoseStamped (table)")
         d(
             "object_pose_topic",

@@ -21,9 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from pushpredict_core.errors import BagError, ValidationError
-from pushpredict_data.bags import TOPIC_EPISODE, read_episodes
+from pushpredict_data.bags import read_episodes
+from pushpredict_data.dataset import dataset_files
+from pushpredict_data.names import EPISODE_MARKER
 from pushpredict_ros import common as C
-from pushpredict_ros.recorder import dataset_files
 
 _LATCH_TOPICS = {C.OBJECT_INFO}
 
@@ -94,7 +95,7 @@ def replay(
                 msg = deserialize_message(bytes(raw), cls)
                 pub.publish(msg)
                 stats.messages += 1
-                if conn.topic == TOPIC_EPISODE:
+                if conn.topic == EPISODE_MARKER:
                     try:
                         marker = json.loads(msg.data)
                     except ValueError:

@@ -52,7 +52,6 @@ from pushpredict_ros.tracking.markers import MarkerLayout, load_layout
 from pushpredict_ros.tracking.se3 import pose_matrix, to_pq
 from pushpredict_ros.tracking.tracker import REFINEMENTS, PoseTracker, TrackResult, TrackState
 
-TRACK_STATE = "/pushpredict/track_state"
 #: Parameters that may change while the node runs (the others are read at start-up).
 RUNTIME = ("camera_in_table", "max_reproj_px", "corner_refinement", "warn_throttle_s")
 
@@ -124,7 +123,7 @@ class TrackerNode(Node):
         d("image_topic", C.CAMERA_IMAGE, "sensor_msgs/Image input")
         d("camera_info_topic", C.CAMERA_INFO, "sensor_msgs/CameraInfo input")
         d("pose_topic", C.OBJECT_POSE, "geometry_msgs/PoseStamped output (table frame)")
-        d("state_topic", TRACK_STATE, "std_msgs/String JSON track state output")
+        d("state_topic", C.TRACK_STATE, "std_msgs/String JSON track state output")
         d("frame_id", C.TABLE_FRAME, "frame id of the published poses")
         d("camera_in_table", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
           "camera (OpenCV optical frame) pose in the table frame: x y z qx qy qz qw")

@@ -36,11 +36,11 @@ from pushpredict_core.modelfile import episodes_digest
 from pushpredict_core.predictors import available_predictors, make_predictor
 from pushpredict_core.predictors.base import Predictor
 from pushpredict_data.bags import read_episodes
+from pushpredict_data.dataset import dataset_files
 from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
 from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation
-from pushpredict_ros.recorder import dataset_files
 
 
 def parse_settings(text: str, predictors: list[str]) -> dict[str, dict[str, Any]]:

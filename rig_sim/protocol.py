@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import finger_profile
 from pushpredict_core.shapes import Shape
 from rig_sim.world import ProtocolConfig
 
@@ -241,8 +242,8 @@ def record_times(config: ProtocolConfig) -> FloatArray:
 def finger_target(push: Push, t: float | FloatArray, config: ProtocolConfig) -> FloatArray:
     """Commanded finger centre at time(s) ``t`` (s from the trial start): ``(3,)`` or ``(N, 3)``.
 
-    Still at ``start`` for ``still`` s, constant speed to ``end``, still again.
+    Still at ``start`` for ``still`` s, constant speed to ``end``, still again
+    (:func:`pushpredict_core.push.finger_profile`).
     """
     move = config.duration - 2.0 * config.still
-    s = np.clip((np.asarray(t, dtype=float) - config.still) / move, 0.0, 1.0)
-    return push.start + np.multiply.outer(s, push.end - push.start)
+    return finger_profile(push.start, push.end, t, duration=move, still=config.still)

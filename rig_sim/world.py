@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S
 from pushpredict_core.shapes import Box, Cylinder, DoubleCylinder, Polyflap, Shape
 from rig_sim.noise import NoiseConfig as NoiseConfig  # re-exported: the noise model lives in rig_sim.noise
 from rig_sim.noise import noise_from_dict
@@ -100,9 +101,9 @@ class ProtocolConfig:
     length: float = 0.25
     length_spread: float = 0.05
     cone_deg: float = 20.0
-    duration: float = 10.0
-    still: float = 1.0
-    record_hz: float = 15.0
+    duration: float = MOVE_S + 2.0 * STILL_S
+    still: float = STILL_S
+    record_hz: float = RECORD_HZ
     object_xy: tuple[float, float] = (0.35, 0.0)
     object_xy_jitter: float = 0.01
     approach_min: float = 0.02
@@ -485,19 +486,20 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>") -> WorldConfig
     )
     noise = noise_from_dict(section("noise"))
     pr = section("protocol")
+    dp = ProtocolConfig()  # the defaults of keys the file leaves out
     protocol = ProtocolConfig(
-        length=_num(pr, "length", "protocol", strict=True, default=0.25),
-        length_spread=_num(pr, "length_spread", "protocol", default=0.05),
-        cone_deg=_num(pr, "cone_deg", "protocol", default=20.0),
-        duration=_num(pr, "duration", "protocol", strict=True, default=10.0),
-        still=_num(pr, "still", "protocol", default=1.0),
-        record_hz=_num(pr, "record_hz", "protocol", strict=True, default=15.0),
-        object_xy=_vec(pr, "object_xy", "protocol", 2, (0.35, 0.0)),  # type: ignore[arg-type]
-        object_xy_jitter=_num(pr, "object_xy_jitter", "protocol", default=0.01),
-        approach_min=_num(pr, "approach_min", "protocol", default=0.02),
-        approach_max=_num(pr, "approach_max", "protocol", default=0.06),
-        min_contact_height=_num(pr, "min_contact_height", "protocol", default=0.02),
-        down_clearance=_num(pr, "down_clearance", "protocol", default=0.005),
+        length=_num(pr, "length", "protocol", strict=True, default=dp.length),
+        length_spread=_num(pr, "length_spread", "protocol", default=dp.length_spread),
+        cone_deg=_num(pr, "cone_deg", "protocol", default=dp.cone_deg),
+        duration=_num(pr, "duration", "protocol", strict=True, default=dp.duration),
+        still=_num(pr, "still", "protocol", default=dp.still),
+        record_hz=_num(pr, "record_hz", "protocol", strict=True, default=dp.record_hz),
+        object_xy=_vec(pr, "object_xy", "protocol", 2, dp.object_xy),  # type: ignore[arg-type]
+        object_xy_jitter=_num(pr, "object_xy_jitter", "protocol", default=dp.object_xy_jitter),
+        approach_min=_num(pr, "approach_min", "protocol", default=dp.approach_min),
+        approach_max=_num(pr, "approach_max", "protocol", default=dp.approach_max),
+        min_contact_height=_num(pr, "min_contact_height", "protocol", default=dp.min_contact_height),
+        down_clearance=_num(pr, "down_clearance", "protocol", default=dp.down_clearance),
     )
     if protocol.length_spread >= protocol.length:
         raise ValidationError("world: protocol.length_spread must be smaller than protocol.length")

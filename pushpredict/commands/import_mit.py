@@ -6,9 +6,10 @@ import argparse
 import json
 from typing import Any
 
-from pushpredict.mit_import import import_folder
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_data.bags import write_episodes
+from pushpredict_data.mit_import import import_folder
 from pushpredict_data.outputs import check_bag_output
 
 
@@ -21,7 +22,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument("src", help="folder of .h5 files, e.g. ../shared/data/mit-push/abs/train")
     p.add_argument("--out", required=True, help="output bag (.mcap file, or a folder for a rosbag2 directory)")
-    p.add_argument("--rate", type=float, default=15.0, help="resampling rate in Hz (default 15, as in the paper)")
+    p.add_argument("--rate", type=float, default=RECORD_HZ,
+                   help=f"resampling rate in Hz (default {RECORD_HZ:g}, as in the paper)")
     p.add_argument("--meshes", default=None, help="folder of object OBJ meshes (default: SRC/../../obj)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)

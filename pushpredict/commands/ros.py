@@ -152,8 +152,8 @@ def _check_push_args(args: argparse.Namespace) -> None:
 
 
 def _push_from_args(args: argparse.Namespace, client: Any, pose: Any = None) -> Any:
+    from pushpredict_core.push import STILL_S, StraightPush
     from pushpredict_ros.clients import default_push
-    from pushpredict_ros.conversions import STILL_S, StraightPush
 
     start, end = _point(args.start, "--start"), _point(args.end, "--end")
     if start is not None:

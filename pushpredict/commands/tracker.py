@@ -15,6 +15,7 @@ import math
 from typing import Any
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import RECORD_HZ
 
 OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
 KINDS = ("forward", "backward", "down")
@@ -31,7 +32,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--kind", default="forward", help=f"push kind: {', '.join(KINDS)} (default forward)")
     p.add_argument("--width", type=int, default=640, help="image width, pixels (default 640)")
     p.add_argument("--height", type=int, default=480, help="image height, pixels (default 480)")
-    p.add_argument("--rate", type=float, default=15.0,
+    p.add_argument("--rate", type=float, default=RECORD_HZ,
                    help="camera frame rate, Hz; must divide 240 (default 15: one frame per record instant)")
     p.add_argument("--refinement", default="edges", help="corner refinement: edges (default) or subpix")
     p.add_argument("--no-scripted", action="store_true", help="skip the scripted leave-view / occlusion case")

@@ -253,18 +253,6 @@ class ArmBackend(ABC):
         return self._stop.is_set()
 
 
-def line_profile(
-    start: FloatArray, end: FloatArray, duration: float, still: float, t: float | FloatArray
-) -> FloatArray:
-    """Commanded tip position(s) at ``t`` s after the motion began: ``(3,)`` or ``(N, 3)``.
-
-    Rest at ``start`` for ``still`` s, constant speed to ``end`` over ``duration``, then rest.
-    Same profile as :func:`pushpredict_ros.conversions.planned_finger_path`.
-    """
-    s = np.clip((np.asarray(t, dtype=float) - still) / duration, 0.0, 1.0)
-    return start + np.multiply.outer(s, end - start)
-
-
 def parse_vector(values: Sequence[float], name: str) -> tuple[float, float, float]:
     """Three finite floats from a parameter value; raises ValidationError naming ``name``."""
     v = [float(x) for x in values]

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import finger_profile
 from pushpredict_ros.backends.base import (
     ArmBackend,
     FeedbackCallback,
@@ -29,7 +30,6 @@ from pushpredict_ros.backends.base import (
     Limits,
     Sample,
     Trajectory,
-    line_profile,
 )
 
 FloatArray = NDArray[np.float64]
@@ -311,7 +311,7 @@ class FakeBackend(ArmBackend):
                     nxt = min(n_phys, (i // every + 1) * every)
                     while i < nxt:
                         i += 1
-                        rig.command_finger(line_profile(start, end, duration, still, i * dt))
+                        rig.command_finger(finger_profile(start, end, i * dt, duration=duration, still=still))
                         rig.step()
                     t = t0 + i * dt
                     self._busy_t = t

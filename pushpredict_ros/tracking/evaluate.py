@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_ros.tracking.filter import TrackState
 from pushpredict_ros.tracking.markers import MarkerLayout, layout_from_dict
 from pushpredict_ros.tracking.se3 import FloatArray, pose_matrix
@@ -206,7 +207,7 @@ def truth_at_images(ep: Episode, images: Sequence[tuple[float, Any]]) -> list[tu
 
 
 def evaluate_on_rig(object_id: str, pushes: int, seed: int, *, width: int = 640, height: int = 480,
-                    rate_hz: float = 15.0, kind: str = "forward", scripted: bool = True,
+                    rate_hz: float = RECORD_HZ, kind: str = "forward", scripted: bool = True,
                     jobs: int = 1, world: Any = None, tracker_settings: dict[str, Any] | None = None,
                     ) -> dict[str, Any]:
     """Track rendered rig pushes of ``object_id`` and measure the tracker against the simulator.
@@ -316,7 +317,7 @@ def render_frames(object_id: str, poses: Sequence[tuple[FloatArray, FloatArray, 
 
 
 def scripted_loss_case(object_id: str, seed: int, *, width: int = 640, height: int = 480,
-                       rate_hz: float = 15.0, world: Any = None,
+                       rate_hz: float = RECORD_HZ, world: Any = None,
                        tracker_settings: dict[str, Any] | None = None) -> dict[str, Any]:
     """Render a scripted sequence that hides the object twice and track it.
 
@@ -435,8 +436,9 @@ def tracked_dataset(object_id: str, pushes: int, seed: int, *, width: int = 640,
     list of Episode, or with ``with_truth`` a pair ``(tracked, ground_truth)`` of equally
     long lists (the same pushes).
     """
-    _check_args(object_id, pushes, width, height, 15.0)
-    w = rig_world(width, height, record_rate(world), world)
+    rate = record_rate(world)
+    _check_args(object_id, pushes, width, height, rate)
+    w = rig_world(width, height, rate, world)
     tracked: list[Episode] = []
     truth: list[Episode] = []
     for res in rendered_pushes(object_id, pushes, seed, w, kind, jobs):

@@ -12,13 +12,12 @@ from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import BagError, ValidationError
 from pushpredict_core.shapes import Box, Polyflap
 from pushpredict_data.bags import (
-    TOPIC_FINGER,
-    TOPIC_OBJECT_EXACT,
     BagWriter,
     bag_info,
     read_episodes,
     write_episodes,
 )
+from pushpredict_data.names import FINGER_POSE, OBJECT_POSE_EXACT
 
 
 def episode(seed: int, n: int = 20, t0: float = 0.0, obj: str = "box") -> Episode:
@@ -64,7 +63,7 @@ def test_info(tmp_path: Path) -> None:
     info = bag_info(out)
     assert info["episodes"] == 2 and info["objects"] == {"box": 1, "polyflap": 1}
     assert info["steps"]["total"] == 38 and info["rate_hz"]["median"] == pytest.approx(15.0)
-    assert info["topics"][TOPIC_FINGER]["messages"] == 40
+    assert info["topics"][FINGER_POSE]["messages"] == 40
 
 
 def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
@@ -165,19 +164,19 @@ def test_round_trip_with_exact_poses(tmp_path: Path, name: str, storage: str) ->
             assert b.object_pos_exact is None and b.object_quat_exact is None
     info = bag_info(out)
     assert info["exact_poses"] == 2
-    assert info["topics"][TOPIC_OBJECT_EXACT] == {"type": "geometry_msgs/msg/PoseStamped", "messages": 25}
+    assert info["topics"][OBJECT_POSE_EXACT] == {"type": "geometry_msgs/msg/PoseStamped", "messages": 25}
 
 
 def test_bag_without_exact_topic_reads_as_observed_only(tmp_path: Path) -> None:
     out = tmp_path / "old.mcap"
     write_episodes(out, [episode(1), episode(2)])  # no exact poses: the topic is not written at all
     info = bag_info(out)
-    assert TOPIC_OBJECT_EXACT not in info["topics"] and info["exact_poses"] == 0
+    assert OBJECT_POSE_EXACT not in info["topics"] and info["exact_poses"] == 0
     back = read_episodes(out)
     assert all(b.object_pos_exact is None and b.ground_truth == "observed" for b in back)
     # the shipped MIT sample was written before the exact topic existed
     shipped = Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap"
-    assert TOPIC_OBJECT_EXACT not in bag_info(shipped)["topics"]
+    assert OBJECT_POSE_EXACT not in bag_info(shipped)["topics"]
     mit = read_episodes(shipped)
     assert mit and not any(e.has_exact for e in mit)
 
@@ -189,7 +188,7 @@ def _write_partial_exact(out: Path, ep: Episode, take: slice) -> None:
         write = w._write
 
         def some_exact(topic: str, t: float, msg: object) -> None:
-            if topic != TOPIC_OBJECT_EXACT or round(t * 1e9) in keep:
+            if topic != OBJECT_POSE_EXACT or round(t * 1e9) in keep:
                 write(topic, t, msg)
 
         w._write = some_exact  # type: ignore[method-assign]

@@ -30,9 +30,10 @@ from rclpy.context import Context
 
 from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.modelfile import episodes_digest, read_model
+from pushpredict_core.push import STILL_S, StraightPush
+from pushpredict_data.dataset import read_dataset
 from pushpredict_ros.clients import SuiteClient
-from pushpredict_ros.conversions import STILL_S, StraightPush, episode_from_msg
-from pushpredict_ros.recorder import read_dataset
+from pushpredict_ros.conversions import episode_from_msg
 from pushpredict_ros.ros_env import ros_environment
 
 REPO = Path(__file__).resolve().parents[2]

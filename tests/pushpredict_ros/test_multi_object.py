@@ -19,9 +19,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from pushpredict_core.episode import make_episode
+from pushpredict_core.push import STILL_S, StraightPush
 from pushpredict_core.shapes import Box
 from pushpredict_ros.clients import SuiteClient
-from pushpredict_ros.conversions import STILL_S, StraightPush
 from pushpredict_ros.model_store import load_generation
 from pushpredict_ros.predictor import PredictorNode
 from pushpredict_ros.trainer import Trainer

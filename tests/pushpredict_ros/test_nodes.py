@@ -26,22 +26,18 @@ from pushpredict.cli import main as cli_main
 from pushpredict_core.episode import make_episode
 from pushpredict_core.errors import BagError, ValidationError
 from pushpredict_core.modelfile import read_model
+from pushpredict_core.push import STILL_S, StraightPush, planned_finger_path
 from pushpredict_core.shapes import Box
 from pushpredict_data.bags import write_episodes
+from pushpredict_data.dataset import dataset_files, read_dataset
 from pushpredict_ros import common as C
 from pushpredict_ros.arm_driver import ArmDriver
 from pushpredict_ros.backends import backend_class, make_backend, register_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Trajectory
 from pushpredict_ros.backends.fake import FakeBackend
 from pushpredict_ros.clients import SuiteClient, default_push
-from pushpredict_ros.conversions import (
-    STILL_S,
-    StraightPush,
-    episode_from_msg,
-    episode_msg,
-    planned_finger_path,
-)
-from pushpredict_ros.recorder import Recorder, _Stream, cut_episode, dataset_files, read_dataset
+from pushpredict_ros.conversions import episode_from_msg, episode_msg
+from pushpredict_ros.recorder import Recorder, _Stream, cut_episode
 from pushpredict_ros.replay import replay
 from pushpredict_ros.trainer import Trainer, parse_settings
 

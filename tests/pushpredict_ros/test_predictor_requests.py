@@ -21,17 +21,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from pushpredict_core.episode import make_episode
 from pushpredict_core.predictors import make_predictor
+from pushpredict_core.push import STILL_S, StraightPush, planned_finger_path
 from pushpredict_core.shapes import Box
 from pushpredict_ros import common as C
 from pushpredict_ros.clients import SuiteClient
-from pushpredict_ros.conversions import (
-    STILL_S,
-    StraightPush,
-    path_msg,
-    planned_finger_path,
-    pose_stamped,
-    push_parameters,
-)
+from pushpredict_ros.conversions import path_msg, pose_stamped, push_parameters
 from pushpredict_ros.model_store import save_generation
 from pushpredict_ros.predictor import PredictorNode
 

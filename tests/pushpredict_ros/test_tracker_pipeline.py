@@ -27,10 +27,10 @@ from scipy.spatial.transform import Rotation
 
 from pushpredict_core.episode import interpolate_poses
 from pushpredict_core.predictors.base import make_predictor
+from pushpredict_data.dataset import read_dataset
 from pushpredict_ros import common as C
 from pushpredict_ros.clients import SuiteClient
 from pushpredict_ros.conversions import pose_arrays, stamp_to_sec
-from pushpredict_ros.recorder import read_dataset
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "pushpredict_ros" / "config" / "fake_rig_tracked.yaml"

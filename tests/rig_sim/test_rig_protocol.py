@@ -10,6 +10,7 @@ from scipy import stats
 from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S, StraightPush, planned_finger_path
 from pushpredict_core.shapes import Box, Polyflap
 from rig_sim.protocol import (
     FORWARD_DIR,
@@ -96,6 +97,15 @@ def test_timing_still_move_still(world):
     np.testing.assert_allclose(f[-16:], np.repeat(p.end[None], 16, axis=0))
     speed = np.linalg.norm(np.diff(f[15:136], axis=0), axis=1) * 15.0
     np.testing.assert_allclose(speed, p.length / 8.0, rtol=1e-9)
+
+
+def test_rig_finger_is_the_planned_path(world):
+    """The rig moves the finger exactly as the predictor node plans it (one profile)."""
+    cfg = world.protocol
+    assert (cfg.record_hz, cfg.still, cfg.duration) == (RECORD_HZ, STILL_S, MOVE_S + 2 * STILL_S)
+    _, _, (p,) = _pushes(world, Box(), "forward", 1)
+    planned = planned_finger_path(StraightPush(p.start, p.end, cfg.duration - 2 * cfg.still, cfg.still), 150)
+    np.testing.assert_array_equal(finger_target(p, record_times(cfg), cfg), planned)
 
 
 def test_bad_kind_raises():

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pushpredict.mit_import import import_file, import_folder, load_meshes, parse_name
 from pushpredict_core.errors import ImportDataError
+from pushpredict_data.mit_import import import_file, import_folder, load_meshes, parse_name
 
 NAME = "motion_surface=abs_shape=rect1_a=0_v=10_i=0.000_s=0.000_t=0.000.h5"
 
@@ -98,9 +98,9 @@ def test_bad_folders(tmp_path: Path, mit_dir: Path) -> None:
 
 def test_meshes_are_turned_into_the_motion_capture_frame(mit_dir) -> None:
     """The recorded pusher stays outside the imported meshes: with the OBJ frames as shipped it lies
-    up to 11 mm inside ellip3 and hex (see pushpredict/mit_import.py)."""
-    from pushpredict.mit_import import TIP_RADIUS_M
+    up to 11 mm inside ellip3 and hex (see pushpredict_data/mit_import.py)."""
     from pushpredict_core.diagnostics import penetration_depths
+    from pushpredict_data.mit_import import TIP_RADIUS_M
 
     eps = import_folder(mit_dir, mesh_dir=mit_dir.parents[1] / "obj")
     by: dict[str, list[np.ndarray]] = {}

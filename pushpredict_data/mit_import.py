@@ -16,7 +16,7 @@ recorded 4.7 mm pusher lies inside ellip3 by 11 mm on 75 % of its steps and insi
 hex by 2.7 mm (median, up to 7.8 mm) on 71 %; turned by ``MESH_YAW_OFFSET_DEG`` the
 median depth is 0.0-0.2 mm and the maximum 0.6-1.6 mm on every shape (rect1 and
 ellip1 are symmetric under the turn).  :func:`load_meshes` therefore turns every
-mesh into the motion-capture frame (checked in tests/pushpredict/test_mit_import.py).
+mesh into the motion-capture frame (checked in tests/pushpredict_data/test_mit_import.py).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ImportDataError, PushPredictError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.shapes import Mesh, load_obj
 
 FloatArray = NDArray[np.float64]
@@ -84,7 +85,7 @@ def _pose3(d: FloatArray, t: FloatArray, z: float) -> tuple[FloatArray, FloatArr
     return pos, quat
 
 
-def import_file(path: str | Path, meshes: dict[str, Mesh], *, rate_hz: float = 15.0) -> Episode:
+def import_file(path: str | Path, meshes: dict[str, Mesh], *, rate_hz: float = RECORD_HZ) -> Episode:
     """Convert one MIT h5 file into an :class:`Episode` in the table frame."""
     import h5py
 
@@ -144,7 +145,7 @@ def load_meshes(mesh_dir: str | Path) -> dict[str, Mesh]:
 
 
 def import_folder(
-    src: str | Path, *, mesh_dir: str | Path | None = None, rate_hz: float = 15.0, progress: bool = False
+    src: str | Path, *, mesh_dir: str | Path | None = None, rate_hz: float = RECORD_HZ, progress: bool = False
 ) -> list[Episode]:
     """Convert every ``*.h5`` of ``src`` (sorted by name).
 
