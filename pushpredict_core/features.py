@@ -59,6 +59,8 @@ from pushpredict_core.transforms import (
 
 FloatArray = NDArray[np.float64]
 
+#: Radius (m) of the rig's finger-tip sphere: the default of the learners, the simulated rig and the
+#: ROS clients (a dataset may record its own in ``params["finger_radius"]``).
 DEFAULT_FINGER_RADIUS = 0.015
 
 

@@ -42,6 +42,7 @@ from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
 from pushpredict_core.errors import PushPredictError, ValidationError
+from pushpredict_core.push import STILL_S
 from pushpredict_ros import common as C
 from pushpredict_ros.backends import make_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Sample, parse_vector
@@ -73,7 +74,7 @@ class ArmDriver(Node):
         d("tip_orientation", "table", "fake backend: finger frame orientation, 'table' or 'link'")
         d("state_rate", 30.0, "Hz: joint state / tip pose publishing when idle")
         d("sample_rate", 30.0, "samples per simulated s while moving (fake backend)")
-        d("still_time", 1.0, "s the finger rests at the start and at the end of a push")
+        d("still_time", STILL_S, "s the finger rests at the start and at the end of a push")
         d("watchdog_timeout", 2.0, "s without a backend sample before the arm is stopped")
         # longer than the recorder's settle_timeout (5 s), or a slow episode is reported as -1
         d("episode_wait", 8.0, "s to wait for the recorder's episode index after a push")

@@ -27,6 +27,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from pushpredict_core.errors import PushPredictError, ValidationError
+from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.push import STILL_S, StraightPush
 from pushpredict_core.shapes import Shape, shape_from_dict
 from pushpredict_ros import common as C
@@ -48,7 +49,7 @@ def default_push(
     shape: Shape,
     *,
     base_xy: Sequence[float] = (0.0, 0.0),
-    finger_radius: float = 0.015,
+    finger_radius: float = DEFAULT_FINGER_RADIUS,
     approach: float = 0.04,
     length: float = 0.25,
     duration: float = 8.0,

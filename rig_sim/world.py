@@ -22,6 +22,7 @@ from typing import Any
 import yaml
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S
 from pushpredict_core.shapes import Box, Cylinder, DoubleCylinder, Polyflap, Shape
 from rig_sim.noise import NoiseConfig as NoiseConfig  # re-exported: the noise model lives in rig_sim.noise
@@ -46,7 +47,7 @@ class PhysicsConfig:
 class FingerConfig:
     """The finger tip sphere and its force-limited drive (finger-only mode)."""
 
-    radius: float = 0.015
+    radius: float = DEFAULT_FINGER_RADIUS
     mass: float = 0.05
     max_force: float = 50.0
     lateral_friction: float = 0.5
@@ -478,7 +479,7 @@ def world_from_dict(data: dict[str, Any], source: str = "<dict>") -> WorldConfig
     )
     fi = section("finger")
     finger = FingerConfig(
-        radius=_num(fi, "radius", "finger", strict=True, default=0.015),
+        radius=_num(fi, "radius", "finger", strict=True, default=DEFAULT_FINGER_RADIUS),
         mass=_num(fi, "mass", "finger", strict=True, default=0.05),
         max_force=_num(fi, "max_force", "finger", strict=True, default=50.0),
         lateral_friction=_num(fi, "lateral_friction", "finger", default=0.5),

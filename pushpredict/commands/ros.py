@@ -14,6 +14,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 
 
 def _point(values: list[float] | None, name: str) -> Any:
@@ -165,7 +166,7 @@ def _push_from_args(args: argparse.Namespace, client: Any, pose: Any = None) -> 
         pos,
         shape,
         base_xy=info.get("arm_base_xy", (0.0, 0.0)),
-        finger_radius=float(info.get("finger_radius", 0.015)),
+        finger_radius=float(info.get("finger_radius", DEFAULT_FINGER_RADIUS)),
         duration=float(args.duration),
     )
     return push, (pos, quat)
