@@ -19,7 +19,7 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
-from pushpredict_core.errors import PushPredictError
+from pushpredict_core.errors import PushPredictError, ValidationError
 
 # Topic, service, action and frame names (TABLE_FRAME, FINGER_POSE, PREDICT_PUSH, ...) are
 # owned by pushpredict_data.names and re-exported here, so nodes write ``C.FINGER_POSE``.
@@ -90,12 +90,14 @@ def run_node(
     """Start rclpy with local discovery, spin the node ``factory()`` on a multi-threaded
     executor until Ctrl-C / SIGTERM, then clean up. Returns the process exit code.
 
-    A :class:`PushPredictError` raised while building the node (bad parameter) is printed as
-    one line and gives exit code 2.
+    A :class:`PushPredictError` raised while building the node (bad parameter), or a parameter
+    given that the node does not have (:func:`~pushpredict_ros.params.unknown_overrides`), is
+    printed as one line and gives exit code 2.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
+    from pushpredict_ros.params import unknown_overrides, unknown_parameters_message
     from pushpredict_ros.ros_env import ensure_local_discovery
 
     ensure_local_discovery()
@@ -104,6 +106,9 @@ def run_node(
     code = 0
     try:
         node = factory()
+        unknown = unknown_overrides(node)
+        if unknown:
+            raise ValidationError(f"node {node.get_name()}: {unknown_parameters_message(node, unknown)}")
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         executor.spin()

@@ -45,6 +45,7 @@ from pushpredict_data.bags import BagWriter
 from pushpredict_data.dataset import episode_path, next_index
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_msg, pose_arrays, stamp_to_sec
+from pushpredict_ros.params import NodeConfig, check_number, declare_config, setting, watch_config
 
 
 @dataclass
@@ -127,54 +128,56 @@ def cut_episode(
     )
 
 
+@dataclass(frozen=True)
+class RecorderConfig(NodeConfig):
+    """The recorder's parameters (``runtime`` ones may change while it runs)."""
+
+    dataset_dir: str = setting("out/ros/dataset", "folder of episode_NNNNNN.mcap bags")
+    rate: float = setting(RECORD_HZ, "Hz: episode sample rate")
+    finger_pose_topic: str = setting(C.FINGER_POSE, "input topic, finger tip PoseStamped (table)")
+    object_pose_topic: str = setting(
+        C.OBJECT_POSE, "input topic, object PoseStamped (table): tracker or fake ground truth"
+    )
+    object_pose_exact_topic: str = setting(
+        "", "optional input topic, the exact object PoseStamped (table) of a simulated rig; empty: none"
+    )
+    event_topic: str = setting(C.PUSH_EVENT, "input topic, the arm driver's push events")
+    episode_topic: str = setting(C.EPISODES, "output topic, PushEpisode")
+    object_id: str = setting("", "object id when the push event names none", runtime=True)
+    kind: str = setting("unknown", "episode kind (forward, backward, down, real, unknown)", runtime=True)
+    source: str = setting("ros", "episode source label", runtime=True)
+    # > Fast DDS's default heartbeat period (3 s): a reliable sample lost at the end of a burst
+    # (the last poses of a fast push) is repaired only after the next heartbeat, and the reader
+    # delivers nothing newer until then (2 s refused such pushes on a loaded machine).
+    settle_timeout: float = setting(5.0, "s to wait for both pose streams to pass a push's end", runtime=True)
+    buffer_seconds: float = setting(300.0, "s of pose samples kept")
+
+    def check(self) -> RecorderConfig:
+        check_number("rate", self.rate, 0.0, 1000.0, lo_open=True)
+        if self.kind not in PUSH_KINDS:
+            raise ValidationError(f"kind: '{self.kind}' unknown (expected one of {PUSH_KINDS})")
+        check_number("settle_timeout", self.settle_timeout, 0.0, 600.0, lo_open=True)
+        check_number("buffer_seconds", self.buffer_seconds, 0.0, 3600.0, lo_open=True)
+        if not self.dataset_dir:
+            raise ValidationError("dataset_dir: must name a folder")
+        return self
+
+
 class Recorder(Node):
     """The recorder node (see the module docstring)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
-        d = C.declarer(self)
-        d("dataset_dir", "out/ros/dataset", "folder of episode_NNNNNN.mcap bags")
-        d("rate", RECORD_HZ, "Hz: episode sample rate")
-        d("finger_pose_topic", C.FINGER_POSE, "input topic, finger tip PoseStamped (table)")
-        d(
-            "object_pose_topic",
-            C.OBJECT_POSE,
-            "input topic, object PoseStamped (table): tracker or fake ground truth",
-        )
-        d(
-            "object_pose_exact_topic",
-            "",
-            "optional input topic, the exact object PoseStamped (table) of a simulated rig; empty: none",
-        )
-        d("event_topic", C.PUSH_EVENT, "input topic, the arm driver's push events")
-        d("episode_topic", C.EPISODES, "output topic, PushEpisode")
-        d("object_id", "", "object id when the push event names none")
-        d("kind", "unknown", "episode kind (forward, backward, down, real, unknown)")
-        d("source", "ros", "episode source label")
-        # > Fast DDS's default heartbeat period (3 s): a reliable sample lost at the end of a burst
-        # (the last poses of a fast push) is repaired only after the next heartbeat, and the reader
-        # delivers nothing newer until then (2 s refused such pushes on a loaded machine).
-        d("settle_timeout", 5.0, "s to wait for both pose streams to pass a push's end")
-        d("buffer_seconds", 300.0, "s of pose samples kept")
-        g = self.get_parameter
-        self.rate = float(g("rate").value)
-        if not self.rate > 0:
-            raise ValidationError(f"parameter rate: must be > 0 Hz, got {self.rate}")
-        self.kind = str(g("kind").value)
-        if self.kind not in PUSH_KINDS:
-            raise ValidationError(
-                f"parameter kind: '{self.kind}' unknown (expected one of {PUSH_KINDS})"
-            )
-        self.object_id = str(g("object_id").value)
-        self.source = str(g("source").value)
-        self.settle_timeout = float(g("settle_timeout").value)
-        self.folder = Path(str(g("dataset_dir").value))
+        self.config = declare_config(self, RecorderConfig)
+        cfg = self.config
+        watch_config(self, lambda: self.config, self._apply)
+        self.folder = Path(cfg.dataset_dir)
         self.folder.mkdir(parents=True, exist_ok=True)
         self._index = next_index(self.folder)
-        maxlen = int(float(g("buffer_seconds").value) * 400)
+        maxlen = int(cfg.buffer_seconds * 400)
         self._finger = _Stream(maxlen)
         self._object = _Stream(maxlen)
-        exact_topic = str(g("object_pose_exact_topic").value)
+        exact_topic = cfg.object_pose_exact_topic
         self._exact = _Stream(maxlen) if exact_topic else None
         self._lock = threading.Lock()
         self._open: dict[str, dict[str, Any]] = {}
@@ -183,14 +186,14 @@ class Recorder(Node):
         group = MutuallyExclusiveCallbackGroup()  # one group: buffers and events stay ordered
         self.create_subscription(
             PoseStamped,
-            str(g("finger_pose_topic").value),
+            cfg.finger_pose_topic,
             lambda m: self._on_pose(self._finger, m),
             C.STATE_QOS,
             callback_group=group,
         )
         self.create_subscription(
             PoseStamped,
-            str(g("object_pose_topic").value),
+            cfg.object_pose_topic,
             lambda m: self._on_pose(self._object, m),
             C.STATE_QOS,
             callback_group=group,
@@ -201,11 +204,36 @@ class Recorder(Node):
                 PoseStamped, exact_topic, lambda m: self._on_pose(exact, m), C.STATE_QOS, callback_group=group
             )
         self.create_subscription(
-            String, str(g("event_topic").value), self._on_event, C.EVENT_QOS, callback_group=group
+            String, cfg.event_topic, self._on_event, C.EVENT_QOS, callback_group=group
         )
-        self.pub = self.create_publisher(PushEpisode, str(g("episode_topic").value), C.EPISODE_QOS)
+        self.pub = self.create_publisher(PushEpisode, cfg.episode_topic, C.EPISODE_QOS)
         self.create_timer(0.05, self._finish_ready, callback_group=group)
         self.get_logger().info(f"recording to {self.folder} (next episode {self._index})")
+
+    def _apply(self, cfg: RecorderConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`)."""
+        self.config = cfg
+
+    # what a push is recorded as, read at each episode (they may change at run time)
+    @property
+    def rate(self) -> float:
+        return self.config.rate
+
+    @property
+    def kind(self) -> str:
+        return self.config.kind
+
+    @property
+    def object_id(self) -> str:
+        return self.config.object_id
+
+    @property
+    def source(self) -> str:
+        return self.config.source
+
+    @property
+    def settle_timeout(self) -> float:
+        return self.config.settle_timeout
 
     def _on_pose(self, stream: _Stream, msg: PoseStamped) -> None:
         if msg.header.frame_id not in (C.TABLE_FRAME, ""):

@@ -21,6 +21,7 @@ import json
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
 from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation
+from pushpredict_ros.params import NodeConfig, check_count, declare_config, setting, watch_config
 
 
 def parse_settings(text: str, predictors: list[str]) -> dict[str, dict[str, Any]]:
@@ -48,17 +50,57 @@ def parse_settings(text: str, predictors: list[str]) -> dict[str, dict[str, Any]
     try:
         raw = json.loads(text or "{}")
     except json.JSONDecodeError as exc:
-        raise ValidationError(f"parameter settings: invalid JSON ({exc.msg})") from exc
+        raise ValidationError(f"settings: invalid JSON ({exc.msg})") from exc
     if not isinstance(raw, dict) or not all(isinstance(v, dict) for v in raw.values()):
         raise ValidationError(
-            "parameter settings: expected a JSON object {predictor: {setting: value}}"
+            "settings: expected a JSON object {predictor: {setting: value}}"
         )
     unknown = sorted(set(raw) - set(predictors))
     if unknown:
         raise ValidationError(
-            f"parameter settings: predictor(s) {unknown} not in predictors {predictors}"
+            f"settings: predictor(s) {unknown} not in predictors {predictors}"
         )
     return {str(k): dict(v) for k, v in raw.items()}
+
+
+@dataclass(frozen=True)
+class TrainerConfig(NodeConfig):
+    """The trainer's parameters (``runtime`` ones may change while it runs)."""
+
+    dataset_dir: str = setting("out/ros/dataset", "recorder dataset folder read at start")
+    model_dir: str = setting("out/ros/models", "folder of model generations model_NNNN/")
+    bags: tuple[str, ...] = setting([""], "extra bags (or dataset folders) to start from")
+    predictors: tuple[str, ...] = setting(["KDEF-GA"], "predictors to train (registry names)")
+    settings: str = setting("{}", "JSON {predictor: {setting: value}}")
+    object_id: str = setting(
+        "", "object to model ('' = every object, one model each plus one over all)", runtime=True
+    )
+    retrain_every: int = setting(5, "new episodes between retrainings", runtime=True)
+    min_episodes: int = setting(2, "episodes needed before the first training", runtime=True)
+    load_existing: bool = setting(True, "read dataset_dir at start")
+    notify_predictor: bool = setting(True, "call the predictor's load_model after training", runtime=True)
+    episode_topic: str = setting(C.EPISODES, "input topic, PushEpisode")
+
+    def check(self) -> TrainerConfig:
+        names = [n for n in self.predictors if n]
+        if not names:
+            raise ValidationError("predictors: name at least one predictor")
+        known = available_predictors()
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ValidationError(f"predictors: unknown {bad} (available: {', '.join(known)})")
+        settings = self.predictor_settings()
+        for name in names:
+            make_predictor(name, **settings.get(name, {}))  # unknown settings raise here
+        check_count("retrain_every", self.retrain_every, 1, 1_000_000)
+        check_count("min_episodes", self.min_episodes, 1, 1_000_000)
+        if not self.model_dir:
+            raise ValidationError("model_dir: must name a folder")
+        return self
+
+    def predictor_settings(self) -> dict[str, dict[str, Any]]:
+        """The ``settings`` JSON by predictor (see :func:`parse_settings`)."""
+        return parse_settings(self.settings, [n for n in self.predictors if n])
 
 
 class Trainer(Node):
@@ -66,43 +108,17 @@ class Trainer(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trainer", **kwargs)
-        d = C.declarer(self)
-        d("dataset_dir", "out/ros/dataset", "recorder dataset folder read at start")
-        d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
-        d("bags", [""], "extra bags (or dataset folders) to start from")
-        d("predictors", ["KDEF-GA"], "predictors to train (registry names)")
-        d("settings", "{}", "JSON {predictor: {setting: value}}")
-        d("object_id", "", "object to model ('' = every object, one model each plus one over all)")
-        d("retrain_every", 5, "new episodes between retrainings")
-        d("min_episodes", 2, "episodes needed before the first training")
-        d("load_existing", True, "read dataset_dir at start")
-        d("notify_predictor", True, "call the predictor's load_model after training")
-        d("episode_topic", C.EPISODES, "input topic, PushEpisode")
-        g = self.get_parameter
         try:
             load_plugins()  # the physics predictor (rig_sim, needs pybullet)
         except ImportError:
             pass
-        self.predictors = [str(x) for x in g("predictors").value if str(x)]
-        if not self.predictors:
-            raise ValidationError("parameter predictors: name at least one predictor")
-        known = available_predictors()
-        bad = [n for n in self.predictors if n not in known]
-        if bad:
-            raise ValidationError(
-                f"parameter predictors: unknown {bad} (available: {', '.join(known)})"
-            )
-        self.settings = parse_settings(str(g("settings").value), self.predictors)
-        for name in self.predictors:
-            make_predictor(name, **self.settings.get(name, {}))  # unknown settings raise here
-        self.retrain_every = int(g("retrain_every").value)
-        self.min_episodes = int(g("min_episodes").value)
-        if self.retrain_every < 1 or self.min_episodes < 1:
-            raise ValidationError("parameters retrain_every and min_episodes: must be >= 1")
-        self.object_id = str(g("object_id").value)
-        self.model_dir = Path(str(g("model_dir").value))
+        self.config = declare_config(self, TrainerConfig)
+        cfg = self.config
+        self.predictors = [n for n in cfg.predictors if n]
+        self.settings = cfg.predictor_settings()
+        watch_config(self, lambda: self.config, self._apply)
+        self.model_dir = Path(cfg.model_dir)
         self.model_dir.mkdir(parents=True, exist_ok=True)
-        self.notify = bool(g("notify_predictor").value)
         self._episodes: dict[str, Episode] = {}
         self._lock = threading.Lock()
         self._new = 0
@@ -111,13 +127,13 @@ class Trainer(Node):
         self._train_lock = threading.Lock()
         self.generations_written = 0
         self.last_model = ""
-        if bool(g("load_existing").value):
-            self._load_bags([str(g("dataset_dir").value)], missing_ok=True)
-        self._load_bags([str(b) for b in g("bags").value if str(b)], missing_ok=False)
+        if cfg.load_existing:
+            self._load_bags([cfg.dataset_dir], missing_ok=True)
+        self._load_bags([b for b in cfg.bags if b], missing_ok=False)
         reentrant = ReentrantCallbackGroup()
         self.create_subscription(
             PushEpisode,
-            str(g("episode_topic").value),
+            cfg.episode_topic,
             self._on_episode,
             C.EPISODE_QOS,
             callback_group=MutuallyExclusiveCallbackGroup(),
@@ -133,6 +149,27 @@ class Trainer(Node):
         )
         if len(self._episodes) >= self.min_episodes:
             self._start_training("episodes found at start")
+
+    def _apply(self, cfg: TrainerConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`)."""
+        self.config = cfg
+
+    # when to train, and whether to tell the predictor (they may change at run time)
+    @property
+    def retrain_every(self) -> int:
+        return self.config.retrain_every
+
+    @property
+    def min_episodes(self) -> int:
+        return self.config.min_episodes
+
+    @property
+    def object_id(self) -> str:
+        return self.config.object_id
+
+    @property
+    def notify(self) -> bool:
+        return self.config.notify_predictor
 
     # -- episodes --------------------------------------------------------------------------
     def _load_bags(self, paths: list[str], *, missing_ok: bool) -> None:

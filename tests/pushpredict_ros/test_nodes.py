@@ -560,7 +560,7 @@ def test_trainer_trains_at_start_on_new_episodes_and_on_request(
             {"predictors": ["attached"], "settings": '{"attached": {"colour": 1}}'},
             r"unknown setting\(s\) \['colour'\]",
         ),
-        ({"retrain_every": 0}, "retrain_every and min_episodes: must be >= 1"),
+        ({"retrain_every": 0}, r"parameter retrain_every: must be a whole number in \[1, "),
     ],
 )
 def test_trainer_rejects_bad_parameters(
