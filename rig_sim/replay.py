@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.shapes import Shape
 from pushpredict_core.transforms import check_positions, check_quaternions
-from rig_sim.scene import Rig
 from rig_sim.world import ObjectPhysics, WorldConfig, load_world
 
 FloatArray = NDArray[np.float64]
@@ -28,7 +28,7 @@ def replay(
     object_quat: ArrayLike,
     params: ObjectPhysics,
     *,
-    rate_hz: float = 15.0,
+    rate_hz: float = RECORD_HZ,
     world: WorldConfig | None = None,
     settle: bool = True,
 ) -> tuple[FloatArray, FloatArray]:
@@ -67,6 +67,8 @@ def replay(
     n = fp.shape[0]
     out_p, out_q = np.zeros((n, 3)), np.zeros((n, 4))
     raw_p, raw_q = np.zeros((n, 3)), np.zeros((n, 4))
+    from rig_sim.scene import Rig  # here, not at import: loading the physics plug-in starts no engine
+
     with Rig(shape, params, world=world, mode="finger") as rig:
         rig.place_object(p0, q0 / np.linalg.norm(q0))
         rig.set_finger(fp[0])

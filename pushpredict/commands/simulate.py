@@ -9,6 +9,7 @@ identical for any ``--jobs``.
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +69,7 @@ def register(subparsers: Any) -> None:
         "on /pushpredict/object_pose_exact)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout (and no progress bar)")
     p.add_argument("--out", type=Path, required=True, help="output bag (.mcap file or bag folder)")
     p.set_defaults(func=run)
 
@@ -108,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     results: Any = iter_pushes(
         args.object, args.kind, args.pushes, args.seed, world, args.jobs, opts
     )
-    if not args.no_progress:
+    if not (args.no_progress or args.json):
         from tqdm import tqdm
 
         results = tqdm(
@@ -129,5 +131,10 @@ def run(args: argparse.Namespace) -> int:
                     writer.write_image(float(t) + shift, rgb)
             n += 1
     noise = "none" if args.ground_truth else world.noise.model
-    print(f"wrote {n} episodes to {args.out} (observed poses with noise model '{noise}', exact poses beside them)")
+    if args.json:
+        summary = {"out": str(args.out), "episodes": n, "object": args.object, "kind": args.kind,
+                   "engine": args.engine, "noise_model": noise, "seed": args.seed}
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {n} episodes to {args.out} (observed poses with noise model '{noise}', exact poses beside them)")
     return 0

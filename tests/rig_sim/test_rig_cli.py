@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import pytest
 
 from pushpredict.cli import main
@@ -105,3 +109,27 @@ def test_negative_friction_world_exits_2(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert rc == 2 and "lateral_friction must be >= 0" in err
+
+
+def _cli(*args: str, cwd) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pushpredict.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_simulate_json_stdout_is_json_and_the_engine_banner_stays_off_it(tmp_path):
+    """PyBullet's C-level chatter (``pybullet build time``) never reaches stdout: ``--json``
+    output parses as it is; the banner, if any, is on stderr."""
+    out = tmp_path / "box.mcap"
+    r = _cli("simulate", "--object", "box", "--pushes", "1", "--json", "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["episodes"] == 1 and summary["out"] == str(out) and summary["noise_model"] == "tracker"
+    assert "build time" not in r.stdout and "argv[0]" not in r.stdout
+    assert len(read_episodes(out)) == 1
+
+
+def test_commands_without_the_simulator_print_no_engine_banner(tmp_path):
+    """Building the parser registers the physics predictor, which must not start PyBullet."""
+    r = _cli("train", "--help", cwd=tmp_path)
+    assert r.returncode == 0 and "--predictor" in r.stdout
+    assert "build time" not in r.stdout + r.stderr
