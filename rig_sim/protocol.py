@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.push import finger_profile
 from pushpredict_core.shapes import Shape
+from pushpredict_core.trace import trace_contacts
 from rig_sim.world import ProtocolConfig
 
 FloatArray = NDArray[np.float64]
@@ -136,42 +137,6 @@ def initial_yaw(
     return math.atan2(math.sin(yaw), math.cos(yaw))
 
 
-def _trace(
-    shape: Shape,
-    obj_rot: Rotation,
-    obj_pos: FloatArray,
-    origins: FloatArray,
-    d: FloatArray,
-    radius: float,
-    max_dist: float,
-) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Sphere-trace finger-centre rays ``origins + s d`` (table frame) until the tip touches the object.
-
-    Returns the first-contact points ``(N, 3)`` and a hit mask ``(N,)``.  The
-    shapes' signed distance is exact outside the object, so each step of
-    ``sdf - radius`` cannot overshoot.
-    """
-    inv = obj_rot.inv()
-    s = np.zeros(origins.shape[0])
-    hit = np.zeros(origins.shape[0], dtype=bool)
-    alive = np.ones(origins.shape[0], dtype=bool)
-    d_obj = inv.apply(d)
-    o_obj = inv.apply(origins - obj_pos)
-    for _ in range(400):
-        idx = np.flatnonzero(alive)
-        if idx.size == 0:
-            break
-        pts = o_obj[idx] + s[idx, None] * d_obj
-        dist = shape.closest_points(pts)[2] - radius
-        done = dist < 1e-5
-        hit[idx[done]] = True
-        alive[idx[done]] = False
-        s[idx[~done]] += dist[~done]
-        gone = s > max_dist
-        alive &= ~gone
-    return origins + s[:, None] * d, hit & (s <= max_dist)
-
-
 def sample_push(
     shape: Shape,
     obj_pos: FloatArray,
@@ -208,7 +173,8 @@ def sample_push(
         hi = np.array([pe1.max(), pe2.max()]) + radius
         ab = rng.uniform(lo, hi, size=(32, 2))
         origins = centre + ab[:, :1] * e1 + ab[:, 1:] * e2 - (extent + 2 * radius + 0.05) * d
-        contact, hit = _trace(shape, rot, pos, origins, d, radius, 2 * extent + 4 * radius + 0.1)
+        contact, hit = trace_contacts(shape, pos, obj_quat, origins, np.broadcast_to(d, origins.shape), radius,
+                                      2 * extent + 4 * radius + 0.1)
         ok = hit & (contact[:, 2] >= config.min_contact_height)
         if not np.any(ok):
             continue

@@ -1,0 +1,132 @@
+"""The push planner against an analytic forward model whose best push is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pushpredict_core.errors import ValidationError
+from pushpredict_core.planner import (
+    Goal,
+    PlannerSettings,
+    finger_paths,
+    n_steps,
+    plan_push,
+    pose_error,
+    push_to_goal,
+    yaw_of,
+)
+from pushpredict_core.shapes import shape_from_dict
+
+BOX = shape_from_dict({"kind": "box", "size": [0.1, 0.1, 0.15]})
+R = 0.015
+P0 = np.array([0.36, 0.0, 0.075])
+Q0 = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+class Carried:
+    """Analytic model: once the finger is within ``R`` of the box's surface the box translates with it.
+
+    (A box pushed at its centre line with a sticking finger, no rotation.)  The planner should
+    find the push straight at the goal whose travel equals the goal distance.
+    """
+
+    name = "carried"
+
+    def rollout(self, fp, fq, op, oq, *, rng=None):  # noqa: ANN001, ARG002 - predictor protocol
+        n, t1, _ = fp.shape
+        pos = np.repeat(op[:, None, :], t1, axis=1).copy()
+        quat = np.repeat(oq[:, None, :], t1, axis=1).copy()
+        for t in range(1, t1):
+            rel = fp[:, t] - pos[:, t - 1]
+            _s, _n, d = BOX.closest_points(rel)
+            push = d < R - 1e-9
+            step = fp[:, t] - fp[:, t - 1]
+            pos[:, t] = pos[:, t - 1] + np.where(push[:, None], step, 0.0)
+        return pos, quat, np.ones((n, t1))
+
+
+def test_finger_paths_touch_the_box_and_rest_at_both_ends() -> None:
+    st = PlannerSettings()
+    params = np.array([[0.0, 0.0, 0.1], [np.pi / 2, 0.02, 0.05], [0.0, 0.5, 0.1]])
+    paths, starts, ends, ok = finger_paths(BOX, P0, Q0, params, R, st)
+    assert ok.tolist() == [True, True, False]  # the third line passes 50 cm beside the box
+    assert paths.shape == (3, n_steps(st) + 1, 3)
+    # first contact: the sphere touches the -x face (x = 0.31) at the box's centre height
+    np.testing.assert_allclose(starts[0] + [st.approach, 0, 0], [0.31 - R, 0.0, 0.075], atol=1e-4)
+    np.testing.assert_allclose(ends[0], [0.31 - R + 0.1, 0.0, 0.075], atol=1e-4)
+    np.testing.assert_allclose(paths[0, 0], starts[0])
+    np.testing.assert_allclose(paths[0, -1], ends[0], atol=1e-9)
+    speed = np.linalg.norm(np.diff(paths[0], axis=0), axis=1) * st.rate_hz
+    assert speed.max() == pytest.approx(st.speed, rel=1e-9)
+    assert np.all(speed[: int(st.rate_hz) - 1] == 0)  # the first second rests
+
+
+def test_plan_push_finds_the_straight_push_of_the_right_length() -> None:
+    goal = Goal(x=0.48, y=0.03)
+    plan = plan_push(Carried(), BOX, P0, Q0, goal, finger_radius=R,
+                     settings=PlannerSettings(candidates=96, iterations=3), rng=0)
+    e_pos, _ = pose_error(plan.predicted_pos[-1], plan.predicted_quat[-1], goal)
+    assert e_pos < 0.01
+    assert plan.evaluated == 96
+    direction = plan.end - plan.start
+    assert abs(np.arctan2(direction[1], direction[0]) - np.arctan2(0.03, 0.12)) < 0.15
+
+
+def test_push_to_goal_closes_the_loop_and_stops_at_the_goal() -> None:
+    model = Carried()
+    state = {"p": P0.copy(), "q": Q0.copy()}
+    executed = []
+
+    def observe():
+        return state["p"].copy(), state["q"].copy()
+
+    def execute(plan):
+        pos, quat, _ = model.rollout(plan.finger[None], np.zeros((1, plan.finger.shape[0], 4)) + [0, 0, 0, 1],
+                                     state["p"][None], state["q"][None])
+        executed.append(plan)
+        state["p"], state["q"] = pos[0, -1], quat[0, -1]
+
+    goal = Goal(x=0.30, y=-0.12, tol_pos=0.015)
+    ep = push_to_goal(model, BOX, observe, execute, goal, finger_radius=R, budget=6,
+                      settings=PlannerSettings(candidates=64, iterations=2), rng=1)
+    assert ep.success and ep.reason == "reached"
+    assert 1 <= ep.pushes == len(executed) <= 6
+    assert pose_error(state["p"], state["q"], goal)[0] <= 0.015
+    # already there: no push at all
+    again = push_to_goal(model, BOX, observe, execute, goal, finger_radius=R, budget=6, rng=1)
+    assert again.success and again.pushes == 0
+
+
+def test_yaw_of_matches_rotation_about_z() -> None:
+    a = np.array([-3.0, -1.0, 0.0, 0.7, 2.9])
+    q = np.stack([np.zeros_like(a), np.zeros_like(a), np.sin(a / 2), np.cos(a / 2)], axis=1)
+    np.testing.assert_allclose(yaw_of(q), a, atol=1e-12)
+    e_pos, e_yaw = pose_error([0.1, 0.0, 0.0], q[3], Goal(x=0.1, y=0.1, yaw=-0.7))
+    assert e_pos == pytest.approx(0.1) and e_yaw == pytest.approx(1.4)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"candidates": 2}, "candidates"),
+        ({"iterations": 0}, "iterations"),
+        ({"min_length": 0.3, "max_length": 0.1}, "lengths"),
+        ({"cone_deg": 0.0}, "cone_deg"),
+        ({"yaw_weight": float("nan")}, "yaw_weight"),
+    ],
+)
+def test_bad_settings_are_refused(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValidationError, match=message):
+        PlannerSettings(**kwargs).check()
+
+
+def test_unknown_setting_and_bad_goals_are_refused() -> None:
+    with pytest.raises(ValidationError, match="unknown setting 'candidate'"):
+        PlannerSettings.from_dict({"candidate": 8})
+    with pytest.raises(ValidationError, match="finite"):
+        Goal(x=float("nan"), y=0.0).check()
+    with pytest.raises(ValidationError, match="outside"):
+        Goal(x=5.0, y=0.0).check()
+    with pytest.raises(ValidationError, match="budget"):
+        push_to_goal(Carried(), BOX, lambda: (P0, Q0), lambda p: None, Goal(x=0.4, y=0.0), finger_radius=R, budget=0)
