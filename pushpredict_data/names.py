@@ -28,6 +28,7 @@ __all__ = [
     "PREDICTION_MARKERS",
     "PREDICT_PUSH",
     "PUSH_EVENT",
+    "PUSH_TO_GOAL",
     "RESET_OBJECT",
     "RETRAIN",
     "STOP",
@@ -61,6 +62,8 @@ TRACK_STATE = "/pushpredict/track_state"
 
 # -- services and actions
 EXECUTE_PUSH = "/pushpredict/execute_push"
+#: action PushToGoal of the planner node
+PUSH_TO_GOAL = "/pushpredict/push_to_goal"
 STOP = "/pushpredict/stop"
 RESET_OBJECT = "/pushpredict/reset_object"
 PREDICT_PUSH = "/pushpredict/predict_push"

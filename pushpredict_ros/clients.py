@@ -307,3 +307,35 @@ class SuiteClient:
             timeout,
             "retrain",
         )
+
+    def push_to_goal(
+        self,
+        x: float,
+        y: float,
+        *,
+        yaw: float | None = None,
+        tol_pos: float = 0.0,
+        tol_yaw: float = 0.0,
+        budget: int = 0,
+        timeout: float = 600.0,
+    ) -> tuple[Any, list[Any]]:
+        """Send a PushToGoal goal to the planner node; returns its result and the feedback messages
+        received (one per push; feedback may not all arrive before the result)."""
+        from pushpredict_interfaces.action import PushToGoal
+
+        if getattr(self, "_goal_client", None) is None:
+            self._goal_client = ActionClient(self.node, PushToGoal, C.PUSH_TO_GOAL)
+        client = self._goal_client
+        if not client.wait_for_server(timeout_sec=min(timeout, 10.0)):
+            raise CallError(f"push_to_goal: action {C.PUSH_TO_GOAL} not available (is the planner running?)")
+        goal = PushToGoal.Goal(x=float(x), y=float(y), yaw=float(yaw or 0.0), use_yaw=yaw is not None,
+                               tol_pos=float(tol_pos), tol_yaw=float(tol_yaw), budget=int(budget))
+        feedback: list[Any] = []
+        handle = self._in_executor(
+            lambda: client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)),
+            10.0, "push_to_goal (goal)",
+        )
+        if not handle.accepted:
+            raise CallError("push_to_goal: goal rejected by the planner")
+        result = self._in_executor(handle.get_result_async, timeout, "push_to_goal").result
+        return result, feedback

@@ -97,6 +97,16 @@ def register(sub: Any) -> None:
     common(retrain)
     retrain.set_defaults(func=run_retrain)
 
+    goal = csub.add_parser("push-to-goal", help="bring the object to a goal pose (planner node, PushToGoal)")
+    goal.add_argument("--x", type=float, required=True, help="goal x (table, m)")
+    goal.add_argument("--y", type=float, required=True, help="goal y (table, m)")
+    goal.add_argument("--yaw", type=float, default=None, help="goal yaw (deg; default: any)")
+    goal.add_argument("--tol-pos", type=float, default=0.02, help="position tolerance (m, default 0.02)")
+    goal.add_argument("--tol-yaw", type=float, default=10.0, help="yaw tolerance (deg, default 10)")
+    goal.add_argument("--budget", type=int, default=8, help="most pushes (default 8)")
+    common(goal)
+    goal.set_defaults(func=run_push_to_goal, timeout=900.0)
+
     rep = sub.add_parser(
         "replay",
         help="publish a bag's topics and episodes for offline runs",
@@ -228,6 +238,41 @@ def run_push(args: argparse.Namespace) -> int:
         "duration": push.duration,
     }
     print(json.dumps(out) if args.json else f"{'ok' if res.success else 'failed'}: {res.message}")
+    return 0 if res.success else 1
+
+
+def run_push_to_goal(args: argparse.Namespace) -> int:
+    import math
+
+    vals = [args.x, args.y, args.tol_pos, args.tol_yaw] + ([] if args.yaw is None else [args.yaw])
+    if not all(math.isfinite(v) for v in vals):
+        raise ValidationError("push-to-goal: --x, --y, --yaw and the tolerances must be finite")
+    if not 0 < args.tol_pos <= 0.5:
+        raise ValidationError(f"--tol-pos: must be in (0, 0.5] m, got {args.tol_pos}")
+    if not 0 < args.tol_yaw <= 180:
+        raise ValidationError(f"--tol-yaw: must be in (0, 180] deg, got {args.tol_yaw}")
+    if not 1 <= args.budget <= 100:
+        raise ValidationError(f"--budget: must be in [1, 100], got {args.budget}")
+    with _client(args) as client:
+        res, feedback = client.push_to_goal(
+            args.x, args.y, yaw=None if args.yaw is None else math.radians(args.yaw), tol_pos=args.tol_pos,
+            tol_yaw=math.radians(args.tol_yaw), budget=args.budget, timeout=args.timeout)
+    out = {
+        "success": bool(res.success),
+        "message": res.message,
+        "pushes": int(res.pushes),
+        "final_error_pos": float(res.final_error_pos),
+        "final_error_yaw_deg": math.degrees(float(res.final_error_yaw)),
+        "final_position": [res.final_pose.position.x, res.final_pose.position.y, res.final_pose.position.z],
+        "feedback": [{"push": int(f.push_index), "start": [f.start.x, f.start.y, f.start.z],
+                      "end": [f.end.x, f.end.y, f.end.z], "error_pos": float(f.error_pos),
+                      "planning_seconds": float(f.planning_seconds)} for f in feedback],
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{'reached' if res.success else 'not reached'}: {res.message} after {out['pushes']} pushes, "
+              f"final error {100 * out['final_error_pos']:.1f} cm / {out['final_error_yaw_deg']:.1f} deg")
     return 0 if res.success else 1
 
 

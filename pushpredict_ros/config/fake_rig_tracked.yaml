@@ -55,3 +55,7 @@ nodes:
     module: pushpredict_ros.predictor
     respawn: true
     respawn_delay: 1.0
+  - name: planner                        # PushToGoal: pushes planned with the newest model
+    module: pushpredict_ros.planner
+    respawn: true
+    respawn_delay: 1.0

@@ -80,12 +80,13 @@ def test_ensure_local_discovery(monkeypatch: pytest.MonkeyPatch) -> None:
 # -- config ----------------------------------------------------------------------------------
 def test_fake_rig_config_lists_the_suite() -> None:
     config = launcher.load_config(CONFIG_DIR / "fake_rig.yaml")
-    assert [n.name for n in config.nodes] == ["arm_driver", "recorder", "trainer", "predictor"]
+    assert [n.name for n in config.nodes] == ["arm_driver", "recorder", "trainer", "predictor", "planner"]
     assert [n.module for n in config.nodes] == [
         "pushpredict_ros.arm_driver",
         "pushpredict_ros.recorder",
         "pushpredict_ros.trainer",
         "pushpredict_ros.predictor",
+        "pushpredict_ros.planner",
     ]
     assert config.nodes[0].parameters == {"backend": "fake"}
     assert all(n.respawn for n in config.nodes)

@@ -58,6 +58,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/LoadModel.srv"
   "srv/Retrain.srv"
   "action/ExecutePush.action"
+  "action/PushToGoal.action"
   DEPENDENCIES ${_interface_deps}
 )
 
