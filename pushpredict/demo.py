@@ -75,6 +75,13 @@ def suite_config(
                 "module": "pushpredict_ros.predictor",
                 "parameters": {"model_dir": models, "object_id": "box", "model": ""},
             },
+            {
+                "name": "planner",
+                "module": "pushpredict_ros.planner",
+                # forward pushes as in training: 40 deg around the direction from the arm base (table +x)
+                "parameters": {"model_dir": models, "prefer": predictor, "candidates": 32, "iterations": 2,
+                               "cone_deg": 40.0, "axis_deg": 0.0, "axis_frame": "table"},
+            },
         ],
     }
 
@@ -183,6 +190,21 @@ def run_pushes(
 
 
 # ---------------------------------------------------------------- report
+def push_to_goal_episode(client: Any, *, log: Any = print, budget: int = 3) -> dict[str, Any]:
+    """One PushToGoal goal on the fake rig: the box 8 cm further from the arm base than it is now."""
+    pos, _quat = client.object_pose()
+    gx, gy = float(pos[0]) + 0.08, float(pos[1])
+    log(f"demo: push to goal ({gx:.3f}, {gy:.3f}) within 2 cm, at most {budget} pushes (planner node)")
+    t0 = time.monotonic()
+    res, feedback = client.push_to_goal(gx, gy, tol_pos=0.02, budget=budget, timeout=900.0)
+    out = {"goal": [gx, gy], "success": bool(res.success), "message": res.message, "pushes": int(res.pushes),
+           "final_error_pos": float(res.final_error_pos), "wall_s": time.monotonic() - t0,
+           "feedback": [{"push": int(f.push_index), "error_pos": float(f.error_pos),
+                         "planning_seconds": float(f.planning_seconds)} for f in feedback]}
+    log(f"demo: push to goal {res.message} after {res.pushes} pushes, final error {100 * res.final_error_pos:.1f} cm")
+    return out
+
+
 def _filmstrip_push(records: list[dict[str, Any]]) -> int:
     """The last push that moved the object by more than 5 cm (else the last push)."""
     moved = [k for k, r in enumerate(records) if r["moved_m"] > 0.05]
@@ -289,6 +311,7 @@ def write_report(
     wall_s: float,
     args: argparse.Namespace,
     baseline: tuple[np.ndarray, np.ndarray] | None = None,
+    goal: dict[str, Any] | None = None,
 ) -> Path:
     errors_png, film_png = _plots(out, records, shape, baseline)
     by_model: dict[str, list[float]] = {}
@@ -335,6 +358,19 @@ def write_report(
             f"| {r['push'] + 1} | {r['model']} | {r['E_av_norm']:.3f} | {1e3 * r['E_av']:.1f} | "
             f"{1e3 * r['moved_m']:.1f} | {r['compute_ms']:.0f} | {r['round_trip_ms']:.0f} |"
         )
+    if goal is not None:
+        lines += [
+            "",
+            "## Push to goal (planner node, PushToGoal action)",
+            "",
+            f"Goal ({goal['goal'][0]:.3f}, {goal['goal'][1]:.3f}) m, within 2 cm: **{goal['message']}** after "
+            f"{goal['pushes']} pushes, final error {100 * goal['final_error_pos']:.1f} cm, {goal['wall_s']:.0f} s.",
+            "",
+            "| push | error to goal after it (cm) | planning (s) |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {f['push'] + 1} | {100 * f['error_pos']:.1f} | {f['planning_seconds']:.1f} |"
+                  for f in goal["feedback"]]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     slim = [
@@ -342,7 +378,7 @@ def write_report(
         for r in records
     ]
     (out / "results.json").write_text(
-        json.dumps({"wall_s": wall_s, "pushes": slim}, indent=1), encoding="utf-8"
+        json.dumps({"wall_s": wall_s, "pushes": slim, "push_to_goal": goal}, indent=1), encoding="utf-8"
     )
     return path
 
@@ -445,8 +481,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         bp = prediction_json(base)["poses"]
         baseline = (np.array([p["position"] for p in bp]), np.array([p["orientation"] for p in bp]))
+        goal = push_to_goal_episode(client, log=lambda s: print(s, flush=True))
         wall = time.monotonic() - t0
-        report = write_report(out, records, shape, wall, args, baseline)
+        report = write_report(out, records, shape, wall, args, baseline, goal)
         print(f"demo: done in {wall:.0f} s; report {report}", flush=True)
     except (PushPredictError, ValidationError) as exc:
         print(f"demo: error: {exc} (see {out / 'launch.log'})", file=sys.stderr)

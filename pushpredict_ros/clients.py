@@ -318,9 +318,11 @@ class SuiteClient:
         tol_yaw: float = 0.0,
         budget: int = 0,
         timeout: float = 600.0,
+        cancel: threading.Event | None = None,
     ) -> tuple[Any, list[Any]]:
         """Send a PushToGoal goal to the planner node; returns its result and the feedback messages
-        received (one per push; feedback may not all arrive before the result)."""
+        received (one per push; feedback may not all arrive before the result).  Setting
+        ``cancel`` cancels the goal (the planner stops the arm and answers ``cancelled``)."""
         from pushpredict_interfaces.action import PushToGoal
 
         if getattr(self, "_goal_client", None) is None:
@@ -337,5 +339,34 @@ class SuiteClient:
         )
         if not handle.accepted:
             raise CallError("push_to_goal: goal rejected by the planner")
-        result = self._in_executor(handle.get_result_async, timeout, "push_to_goal").result
-        return result, feedback
+        if cancel is None:
+            return self._in_executor(handle.get_result_async, timeout, "push_to_goal").result, feedback
+        done = self._in_executor(lambda: _ready(handle.get_result_async()), 10.0, "push_to_goal (result)")
+        deadline = time.monotonic() + timeout
+        sent = False
+        while not done.done():
+            if time.monotonic() > deadline:
+                raise CallError(f"push_to_goal: no answer within {timeout:g} s")
+            if cancel.is_set() and not sent:
+                self._in_executor(handle.cancel_goal_async, 10.0, "push_to_goal (cancel)")
+                sent = True
+            time.sleep(0.05)
+        return done.result().result, feedback
+
+
+async def _ready(future: Any) -> Any:
+    """Wrap a future so that :meth:`SuiteClient._in_executor` returns it at once (not its result)."""
+    return _Box(future)
+
+
+class _Box:
+    """Holds a future: ``done()`` and ``result()`` pass through."""
+
+    def __init__(self, future: Any) -> None:
+        self.future = future
+
+    def done(self) -> bool:
+        return bool(self.future.done())
+
+    def result(self) -> Any:
+        return self.future.result()

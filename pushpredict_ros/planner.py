@@ -59,7 +59,8 @@ class PlannerNode(Node):
         d("workspace_radius", 2.0, "goals farther than this from the table origin are refused (m)")
         d("pose_timeout", 10.0, "s to wait for the object pose after a push")
         d("cone_deg", 360.0, "full angle of allowed push directions around axis_deg")
-        d("axis_deg", 0.0, "centre of the allowed push directions (deg from the object's body x axis)")
+        d("axis_deg", 0.0, "centre of the allowed push directions (deg, in axis_frame)")
+        d("axis_frame", "table", "frame of axis_deg: 'table' or 'object' (from the object's body x axis)")
         g = self.get_parameter
         self.model_dir = Path(str(g("model_dir").value))
         self.model_arg = str(g("model").value)
@@ -73,10 +74,12 @@ class PlannerNode(Node):
             raise ValidationError(f"planner: workspace_radius must be in (0, 10] m, got {self.workspace}")
         if not (0.1 <= self.pose_timeout <= 600.0):
             raise ValidationError(f"planner: pose_timeout must be in [0.1, 600] s, got {self.pose_timeout}")
-        cone = float(g("cone_deg").value)
+        frame = str(g("axis_frame").value)
+        if frame not in ("table", "object"):
+            raise ValidationError(f"planner: axis_frame must be 'table' or 'object', got {frame!r}")
         self.settings = PlannerSettings(candidates=int(g("candidates").value), iterations=int(g("iterations").value),
-                                        cone_deg=cone, axis_deg=float(g("axis_deg").value),
-                                        axis_in_object=cone < 360.0, rate_hz=RECORD_HZ).check()
+                                        cone_deg=float(g("cone_deg").value), axis_deg=float(g("axis_deg").value),
+                                        axis_in_object=frame == "object", rate_hz=RECORD_HZ).check()
         self._busy = threading.Lock()
         self.client = SuiteClient(name="planner_client")
         ActionServer(self, PushToGoal, C.PUSH_TO_GOAL, execute_callback=self._execute,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,7 +37,7 @@ def rig(tmp_path: Path, ros_env: dict[str, str], rclpy_context: Context) -> Iter
     model = _static_model(tmp_path / "static.npz")
     procs = [
         subprocess.Popen([sys.executable, "-m", "pushpredict_ros.arm_driver", "--ros-args",
-                          "-p", "mode:=finger", "-p", "speed:=0.0", "-p", "episode_wait:=0.1"], env=ros_env),
+                          "-p", "mode:=finger", "-p", "speed:=1.0", "-p", "episode_wait:=0.1"], env=ros_env),
         subprocess.Popen([sys.executable, "-m", "pushpredict_ros.planner", "--ros-args",
                           "-p", f"model:={model}", "-p", "candidates:=8", "-p", "iterations:=1",
                           "-p", "max_budget:=5"], env=ros_env),
@@ -82,3 +83,16 @@ def test_push_to_goal_pushes_reports_and_refuses(rig: SuiteClient) -> None:
     # the node still serves after the refusals
     ok, _ = rig.push_to_goal(float(p1[0]), float(p1[1]), tol_pos=0.05, budget=1, timeout=120.0)
     assert ok.success and ok.message == "reached" and ok.pushes == 0
+    # a goal cancelled while the arm pushes (3 s after it was sent: planning takes well under a
+    # second with this model, and a push lasts 1 + ~8 + 1 s): the arm stops, the goal ends 'cancelled'
+    cancel = threading.Event()
+    threading.Timer(3.0, cancel.set).start()
+    t1 = time.monotonic()
+    res, fb = rig.push_to_goal(float(p1[0]) + 0.2, float(p1[1]), budget=3, timeout=120.0, cancel=cancel)
+    assert res.message == "cancelled" and not res.success, res.message
+    assert fb == [] and time.monotonic() - t1 < 8.0  # stopped within the first push
+    # and the arm takes the next goal at once (the cancelled push does not hold it)
+    t2 = time.monotonic()
+    again, fb = rig.push_to_goal(float(p1[0]) + 0.2, float(p1[1]), budget=1, timeout=120.0)
+    assert again.message in ("budget spent", "reached") and again.pushes == 1, again.message
+    assert time.monotonic() - t2 < 30.0
