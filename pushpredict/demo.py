@@ -98,8 +98,9 @@ def _episode_for(client: Any, index: int, timeout: float = 10.0) -> Any:
     raise PushPredictError(f"episode {index} was not published within {timeout:g} s")
 
 
-def _wait_model(client: Any, n_updates: int, timeout: float = 60.0) -> str:
-    """Wait until the trainer published ``n_updates`` models and the predictor runs the last."""
+def _wait_model(client: Any, n_updates: int, timeout: float = 300.0) -> str:
+    """Wait until the trainer published ``n_updates`` models and the predictor runs the last
+    (a training run selects bandwidths within a 120 s budget: on a busy machine one takes a minute or more)."""
     deadline = time.monotonic() + timeout
     while len(client.model_updates) < n_updates:
         if time.monotonic() > deadline:
