@@ -3,7 +3,9 @@
 A generation is a folder ``model_NNNN`` in the model directory holding one
 :mod:`pushpredict_core.modelfile` file per predictor (``<predictor>.npz``). It is written as a
 hidden temporary folder and renamed when every file is complete, so a reader never sees a
-partial generation. A single model file (``*.npz``) is also accepted wherever a generation is.
+partial generation; a writer killed before the rename (kill -9) leaves only that hidden folder,
+which :func:`remove_partial_generations` deletes when the trainer starts again. A single model
+file (``*.npz``) is also accepted wherever a generation is.
 Files are named after the model: ``<predictor>.npz``, or ``<predictor>@<object>.npz`` when a
 generation holds models of several objects (``<predictor>@all.npz``: trained on all of them).
 """
@@ -50,6 +52,21 @@ def save_generation(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+def remove_partial_generations(folder: str | Path) -> list[Path]:
+    """Delete the hidden temporary folders of generations whose writing never finished.
+
+    Only the trainer writes generations into its model folder, so at its start every
+    ``.model_NNNN.*`` folder there is left by a writer that was killed. Returns what was removed.
+    """
+    root = Path(folder)
+    if not root.is_dir():
+        return []
+    partial = sorted(p for p in root.glob(f".{GENERATION_PREFIX}[0-9]*.*") if p.is_dir())
+    for p in partial:
+        shutil.rmtree(p, ignore_errors=True)
+    return partial
 
 
 def load_generation(path: str | Path) -> dict[str, Predictor]:

@@ -41,7 +41,12 @@ from pushpredict_data.dataset import dataset_files
 from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
-from pushpredict_ros.model_store import ALL_OBJECTS, next_generation_index, save_generation
+from pushpredict_ros.model_store import (
+    ALL_OBJECTS,
+    next_generation_index,
+    remove_partial_generations,
+    save_generation,
+)
 from pushpredict_ros.params import NodeConfig, check_count, declare_config, setting, watch_config
 
 
@@ -119,6 +124,8 @@ class Trainer(Node):
         watch_config(self, lambda: self.config, self._apply)
         self.model_dir = Path(cfg.model_dir)
         self.model_dir.mkdir(parents=True, exist_ok=True)
+        for partial in remove_partial_generations(self.model_dir):
+            self.get_logger().warning(f"removed {partial.name}: a generation left unfinished by a killed trainer")
         self._episodes: dict[str, Episode] = {}
         self._lock = threading.Lock()
         self._new = 0

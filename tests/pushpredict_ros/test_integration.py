@@ -242,6 +242,47 @@ def test_predictor_killed_mid_run_is_restarted_and_no_episode_lost(
     assert [e.params["episode_index"] for e in stored] == list(range(n_before + 2))
 
 
+def _file_digests(folder: Path) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_trainer_killed_while_training_is_restarted_and_no_model_lost(
+    suite: tuple[Suite, SuiteClient],
+) -> None:
+    """Fault drill (issue 18): kill -9 of the trainer while it trains; every finished generation
+    stays byte for byte, no partial one is left (each is written under a hidden name and
+    renamed), and the restarted trainer trains the next generation, which the predictor serves."""
+    s, client = suite
+    gens = sorted(p.name for p in s.models.iterdir() if p.name.startswith("model_"))
+    before = _file_digests(s.models)
+    updates = len(client.model_updates)
+    old_pid = s.pid("trainer")
+    res = client.retrain(wait=False)
+    assert res.success and res.message == "training started", res.message
+    os.kill(old_pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while s.pid("trainer") == old_pid:
+        assert time.monotonic() < deadline, "trainer not restarted"
+        time.sleep(0.1)
+    assert any("trainer exited with code -9; restart 1/" in line for line in s.lines)
+    # The new trainer gets the episodes again from the recorder (transient local) and trains
+    # the next generation (the old one may have finished one before it died: also complete).
+    active = _wait_active(client, updates + 1)
+    assert active > gens[-1]
+    after = sorted(p.name for p in s.models.iterdir())
+    assert not [n for n in after if n.startswith(".")], after
+    new = [n for n in after if n > gens[-1]]
+    assert active in new, (active, new)
+    for name in new:
+        meta = read_model(s.models / name / "KDEF-G.npz")[1]
+        assert meta["name"] == "KDEF-G", name
+    digests = _file_digests(s.models)
+    assert {k: v for k, v in digests.items() if k.split("/")[0] in gens} == before
+
+
 def test_command_line_clients(suite: tuple[Suite, SuiteClient], ros_domain_id: int) -> None:
     s, _ = suite
     n_before = len(read_dataset(s.dataset))
@@ -318,5 +359,78 @@ def test_recorder_killed_mid_push_is_restarted_and_earlier_episodes_intact(
     assert res2 is not None and res2.success and res2.episode_index == len(before), res2
     stored = read_dataset(s.dataset)
     assert len(stored) == len(before) + 1
+    assert episodes_digest(stored[: len(before)]) == episodes_digest(before)
+    assert not [p.name for p in s.dataset.iterdir() if p.name.startswith(".")]
+
+
+def test_arm_driver_killed_mid_push_is_restarted_and_no_episode_lost(
+    suite: tuple[Suite, SuiteClient],
+) -> None:
+    """Fault drill (issue 18): kill -9 of the arm driver once a push has started; the caller gets
+    an error instead of a result, the half push is not recorded, every finished episode stays
+    intact, and the restarted driver executes the next push, which is recorded."""
+    from std_msgs.msg import String
+
+    from pushpredict_ros import common as C
+    from pushpredict_ros.clients import CallError
+
+    s, client = suite
+    rng = np.random.default_rng(23)
+    before = read_dataset(s.dataset)
+    old_pid = s.pid("arm_driver")
+    started = threading.Event()
+    killed: list[str] = []
+
+    def on_event(msg: String) -> None:
+        ev = json.loads(msg.data)
+        if ev["event"] == "start" and not started.is_set():
+            killed.append(str(ev["push_id"]))
+            started.set()
+
+    client.node.create_subscription(String, C.PUSH_EVENT, on_event, C.EVENT_QOS)
+    time.sleep(0.5)
+    push, _initial = _sample_push(client, rng)
+    result: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            result["res"] = client.push(push.start, push.end, push.duration, timeout=5.0)
+        except CallError as exc:
+            result["error"] = str(exc)
+
+    t = threading.Thread(target=run)
+    t.start()
+    assert started.wait(30), "no push start event"
+    os.kill(old_pid, signal.SIGKILL)
+    t.join(timeout=60)
+    assert "push" in result.get("error", ""), result
+    deadline = time.monotonic() + 30
+    while s.pid("arm_driver") == old_pid:
+        assert time.monotonic() < deadline, "arm driver not restarted"
+        time.sleep(0.1)
+    assert any("arm_driver exited with code -9; restart 1/" in line for line in s.lines)
+    client.wait_for(services=("push", "reset"), timeout=60)
+    for attempt in range(6):  # a request can be lost while the new driver's endpoints match
+        try:
+            client.reset_object(timeout=10.0)
+            break
+        except CallError:
+            assert attempt < 5, "the restarted arm driver never answered reset_object"
+    res2, attempts = None, 0
+    while attempts < 3:  # the new driver may not have matched the recorder yet
+        attempts += 1
+        push2, _ = _sample_push(client, rng)
+        try:
+            res2 = client.push(push2.start, push2.end, push2.duration, timeout=60.0)
+        except CallError:
+            continue
+        if res2.episode_index >= 0:
+            break
+    assert res2 is not None and res2.success and res2.episode_index >= len(before), res2
+    stored = read_dataset(s.dataset)
+    # the pushes after the restart are recorded (an early one perhaps before the new driver saw
+    # its index), the killed one is not, and the finished episodes are unchanged
+    assert res2.episode_index == len(stored) - 1 and 1 <= len(stored) - len(before) <= attempts
+    assert killed and killed[0] not in {str(e.params.get("push_id")) for e in stored}
     assert episodes_digest(stored[: len(before)]) == episodes_digest(before)
     assert not [p.name for p in s.dataset.iterdir() if p.name.startswith(".")]

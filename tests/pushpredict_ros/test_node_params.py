@@ -133,3 +133,29 @@ def test_node_with_a_misspelt_parameter_exits_2(python_exe: str, ros_env: dict[s
     assert len(errors) == 1 and "node recorder: unknown parameter(s) 'sttle_timeout'" in errors[0]
     assert "did you mean 'settle_timeout'" in errors[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_trainer_start_removes_generations_a_killed_trainer_left_unfinished(
+    rclpy_context: Context, tmp_path: Path
+) -> None:
+    from rclpy.parameter import Parameter
+
+    models = tmp_path / "models"
+    (models / "model_0000").mkdir(parents=True)
+    (models / "model_0000" / "static.npz").write_bytes(b"complete")
+    partial = models / ".model_0001.k3j2h1"  # save_generation's temporary folder
+    partial.mkdir()
+    (partial / "static.npz").write_bytes(b"half")
+    tr = Trainer(
+        parameter_overrides=[
+            Parameter("model_dir", value=str(models)),
+            Parameter("dataset_dir", value=str(tmp_path / "dataset")),
+            Parameter("predictors", value=["static"]),
+        ],
+        context=rclpy_context,
+    )
+    try:
+        assert not partial.exists()
+        assert (models / "model_0000" / "static.npz").read_bytes() == b"complete"
+    finally:
+        tr.destroy_node()
