@@ -150,19 +150,3 @@ def information_bars(
     if title:
         ax.set_title(title, fontsize=10)
     return _save(fig, path)
-
-
-def series(
-    values: Mapping[str, Sequence[float]], path: str | Path, *, xlabel: str, ylabel: str, title: str = ""
-) -> Path:
-    """Simple line plot of one or more series against their index (e.g. error per push)."""
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for k, (name, v) in enumerate(values.items()):
-        ax.plot(np.arange(1, len(v) + 1), v, marker="o", ms=3, label=name, color=COLOURS[k % len(COLOURS)])
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=10)
-    return _save(fig, path)

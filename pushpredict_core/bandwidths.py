@@ -33,7 +33,7 @@ measured on 40 clean box pushes: moving pushes 0.205 -> 0.139 E_av^norm but
 glancing ones 1.53 -> 2.37).  A second stage therefore rolls the held-out
 pushes out open loop (up to ``rollout_pushes`` of them) with the multipliers
 shrunk towards the rule of thumb,
-``s^alpha``: ``alpha`` = 1 and 0.5, then 0.25 or 0.75 on the better side (``ROLLOUT_ALPHAS``),
+``s^alpha``: ``alpha`` = 1 and 0.5, then 0.25 or 0.75 on the better side,
 and keeps the ``alpha`` of the lowest held-out E_av^norm.
 
 The search is bounded by ``max_evaluations`` one-step evaluations (so that its result
@@ -70,8 +70,6 @@ FACTOR_BLOCKS: dict[str, tuple[str, ...]] = {
 }
 MIN_SCALE = 1.0 / 64.0
 MAX_SCALE = 16.0
-#: shrinkage exponents tried by the rollout stage (1 = the one-step choice, 0 would be the rule of thumb)
-ROLLOUT_ALPHAS = (1.0, 0.75, 0.5, 0.25)
 #: share of the time budget the one-step search may use (the rest is the rollout stage's)
 STAGE1_SHARE = 0.7
 

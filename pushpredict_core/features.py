@@ -111,12 +111,6 @@ def unconjugate(motion_local: Pose, local: Pose) -> Pose:
     return compose(local, compose(motion_local, inverse(local)))
 
 
-def identity_pose(shape: tuple[int, ...]) -> Pose:
-    q = np.zeros((*shape, 4))
-    q[..., 3] = 1.0
-    return Pose(np.zeros((*shape, 3)), q)
-
-
 def yaw_of(q: FloatArray) -> FloatArray:
     """Heading ``atan2(R10, R00)`` of rotations ``(..., 4)``: the yaw of the frame's ``x`` axis."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]

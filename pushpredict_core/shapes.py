@@ -35,7 +35,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
-from pushpredict_core.transforms import Transform
 
 #: Largest object dimension (m) a shape may have (and largest mesh vertex distance from its origin).
 MAX_DIMENSION = 5.0
@@ -704,9 +703,3 @@ def default_shape(object_id: str) -> Shape:
     if object_id not in table:
         raise ValidationError(f"unknown object '{object_id}' (expected one of {sorted(table)})")
     return table[object_id]
-
-
-def env_frames_in_object(shape: Shape, positions: ArrayLike | None = None) -> Transform:
-    """Environment-contact frames ``B^{S_k}`` as transforms ``object <- env_k`` ``(K,)``."""
-    pos = shape.default_env_frames() if positions is None else np.atleast_2d(np.asarray(positions, float))
-    return Transform(Rotation.identity(pos.shape[0]), pos.copy(), "object", "env")

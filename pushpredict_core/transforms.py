@@ -325,11 +325,6 @@ def quat_distance(q1: ArrayLike, q2: ArrayLike) -> FloatArray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
-def quat_abs_dot(q1: ArrayLike, q2: ArrayLike) -> FloatArray:
-    """``|q1 . q2|`` for unit quaternions ``(..., 4)`` (double cover handled)."""
-    return np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1))
-
-
 def euler_to_rotation(abg: ArrayLike) -> Rotation:
     """XYZ Euler angles ``(N, 3)`` ``(alpha, beta, gamma)`` to rotations, ``Rz Ry Rx`` (eq. 14)."""
     a = np.atleast_2d(np.asarray(abg, dtype=np.float64))

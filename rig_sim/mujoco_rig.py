@@ -261,7 +261,6 @@ class MujocoRig:
         m = self.model
         self._obj_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
         self._finger_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "finger")
-        self._table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
         jnt = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")
         self._qadr = int(m.jnt_qposadr[jnt])
         self._vadr = int(m.jnt_dofadr[jnt])

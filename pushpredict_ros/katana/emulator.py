@@ -127,7 +127,6 @@ class KatanaEmulator:
         self._last_error_axis = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._close_link: Callable[[], None] | None = None
         self._pty_fds: list[int] = []
         self._listener: socket.socket | None = None
         self.disconnected = threading.Event()

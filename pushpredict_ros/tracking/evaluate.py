@@ -57,7 +57,6 @@ __all__ = [
 
 #: Objects the rig renders with markers (meshes other than these are not marker-textured).
 EVAL_OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
-PHYSICS_HZ_TOL = 1e-9
 
 
 def _check_args(object_id: str, pushes: int, width: int, height: int, rate_hz: float) -> None:
