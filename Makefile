@@ -15,12 +15,13 @@ export ROS_DOMAIN_ID
 export PYTHONDONTWRITEBYTECODE := 1
 export MPLBACKEND := Agg
 
-.PHONY: setup test demo lint bench experiment-quick clean help
+.PHONY: setup test demo lint deadcode bench experiment-quick clean help
 
 help:
 	@echo "make demo   - set up, then run the main job end to end on the simulated rig (out/demo/)"
 	@echo "make test   - set up, then run the test suite"
 	@echo "make lint   - ruff and mypy"
+	@echo "make deadcode - vulture: code nothing uses (certain findings only; --min-confidence 60 lists candidates)"
 	@echo "make bench  - run the benchmarks in bench/"
 
 $(BIN)/python:
@@ -43,6 +44,9 @@ test: setup
 lint: setup
 	$(BIN)/ruff check pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim tests bench
 	$(BIN)/mypy pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim
+
+deadcode: setup
+	$(BIN)/vulture pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim --min-confidence 80
 
 demo: setup
 	$(BIN)/python -m pushpredict.demo --out out/demo
