@@ -47,6 +47,10 @@ from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_msg, pose_arrays, stamp_to_sec
 from pushpredict_ros.params import NodeConfig, check_number, declare_config, setting, watch_config
 
+#: A stamp this much (s) before the newest one means the publisher restarted with an earlier
+#: clock (e.g. a restarted fake arm, whose simulated clock had run ahead of the wall clock).
+CLOCK_RESTART_S = 1.0
+
 
 @dataclass
 class _Stream:
@@ -55,10 +59,16 @@ class _Stream:
     maxlen: int
     stamps: deque[float] = field(default_factory=deque)
     rows: deque[np.ndarray] = field(default_factory=deque)
+    restarts: int = 0
 
     def add(self, t: float, row: np.ndarray) -> None:
         if self.stamps and t <= self.stamps[-1]:
-            return  # duplicate or out of order: keep the stream strictly increasing
+            if self.stamps[-1] - t <= CLOCK_RESTART_S:
+                return  # duplicate or out of order: keep the stream strictly increasing
+            # the source's clock started again earlier: its new samples replace the old ones
+            self.stamps.clear()
+            self.rows.clear()
+            self.restarts += 1
         self.stamps.append(t)
         self.rows.append(row)
         while len(self.stamps) > self.maxlen:
@@ -243,7 +253,13 @@ class Recorder(Node):
             )
             return
         p, q = pose_arrays(msg.pose)
-        stream.add(stamp_to_sec(msg.header.stamp), np.concatenate([p, q]))
+        restarts = stream.restarts
+        t = stamp_to_sec(msg.header.stamp)
+        stream.add(t, np.concatenate([p, q]))
+        if stream.restarts != restarts:
+            self.get_logger().warning(
+                f"pose stamps went back to {t:.3f} s (publisher restarted?): earlier samples dropped"
+            )
 
     def _on_event(self, msg: String) -> None:
         try:

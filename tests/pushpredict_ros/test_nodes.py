@@ -400,7 +400,12 @@ def test_cut_episode_resamples_exactly_and_checks_coverage() -> None:
     s = _Stream(maxlen=3)
     for t in (1.0, 1.0, 0.5, 2.0, 3.0, 4.0):
         s.add(t, np.zeros(7))
-    assert list(s.stamps) == [2.0, 3.0, 4.0]
+    assert list(s.stamps) == [2.0, 3.0, 4.0] and s.restarts == 0
+    # a publisher restarted with an earlier clock (a fake arm whose simulated clock ran ahead):
+    # its samples replace the old ones instead of being dropped as out of order
+    for t in (3.5, 1.5, 1.6):
+        s.add(t, np.ones(7))
+    assert list(s.stamps) == [1.5, 1.6] and s.restarts == 1
 
 
 def test_recorder_waits_for_poses_repaired_after_a_heartbeat(rclpy_context: Context, tmp_path: Path) -> None:
