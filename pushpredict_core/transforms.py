@@ -246,10 +246,19 @@ def rotate_vectors(q: FloatArray, v: FloatArray) -> FloatArray:
     ``v' = v + 2 w (u x v) + 2 u x (u x v)`` with ``u`` the vector part; the
     same formula scipy uses, vectorised without per-call overhead.
     """
-    u = q[..., :3]
-    w = q[..., 3:4]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    # the cross products written out in np.cross's order of operations (bitwise the same
+    # results; np.cross's axis handling cost 60 % of a rollout's time)
+    cx = uy * vz - uz * vy
+    cy = uz * vx - ux * vz
+    cz = ux * vy - uy * vx
+    ddx = uy * cz - uz * cy
+    ddy = uz * cx - ux * cz
+    ddz = ux * cy - uy * cx
+    return np.stack([vx + 2.0 * (w * cx + ddx), vy + 2.0 * (w * cy + ddy), vz + 2.0 * (w * cz + ddz)], axis=-1)
 
 
 def relative(x_in_i: Transform, y_in_i: Transform) -> Transform:

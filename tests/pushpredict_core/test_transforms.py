@@ -19,6 +19,7 @@ from pushpredict_core.transforms import (
     inertial_motion,
     quat_distance,
     relative,
+    rotate_vectors,
     rotation_to_euler,
     to_body,
     to_inertial,
@@ -189,3 +190,19 @@ def test_bad_input(pos: list, quat: list, match: str) -> None:
 def test_unknown_parameterisation() -> None:
     with pytest.raises(ValidationError, match="unknown parameterisation"):
         to_vector(Transform.identity(1), "rodrigues")
+
+
+@pytest.mark.parametrize(("q_shape", "v_shape"), [((5, 4), (5, 3)), ((7, 1, 4), (7, 9, 3)), ((4,), (6, 3)),
+                                                  ((3, 2, 4), (3, 1, 3)), ((1, 4), (3,))])
+def test_rotate_vectors_bitwise_equal_to_np_cross_formula(q_shape: tuple[int, ...], v_shape: tuple[int, ...]) -> None:
+    """The written-out cross products give exactly the np.cross formula's results (rollouts stay identical)."""
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=q_shape)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    v = rng.normal(size=v_shape)
+    u, w = q[..., :3], q[..., 3:4]
+    uv = np.cross(u, v)
+    ref = v + 2.0 * (w * uv + np.cross(u, uv))
+    out = rotate_vectors(q, v)
+    assert out.shape == ref.shape
+    assert np.array_equal(out, ref)
