@@ -78,6 +78,7 @@ from pushpredict_core.features import (
 )
 from pushpredict_core.kde import INDEX_KINDS, FactorDensity, block_size, check_H, normalise_quats
 from pushpredict_core.predictors.base import Predictor, register
+from pushpredict_core.shapes import BoxPart, CylinderPart, Shape
 from pushpredict_core.transforms import PARAMETERISATIONS
 
 FloatArray = NDArray[np.float64]
@@ -87,6 +88,9 @@ DEFAULT_FALL_RATE_DEG = 6.0
 MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
+#: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
+#: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
+ENGINES = ("compiled", "numpy")
 
 
 def _check_scales(name: str, scales: object) -> None:
@@ -135,6 +139,7 @@ class _KernelPredictor(Predictor):
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
         fall_rate_deg: float | None = None,
+        engine: str = "compiled",
     ) -> None:
         self.param = param
         self.H = H
@@ -160,6 +165,7 @@ class _KernelPredictor(Predictor):
         self.contact_tolerance = contact_tolerance
         self.support_gap = support_gap
         self.fall_rate_deg = fall_rate_deg
+        self.engine = engine
 
     # ------------------------------------------------------------ settings
     def _check_settings(self) -> None:
@@ -184,6 +190,8 @@ class _KernelPredictor(Predictor):
             raise ValidationError(
                 f"{self.name}: contact_tolerance must be in [1e-6, 0.1] m, got {self.contact_tolerance!r}")
 
+        if self.engine not in ENGINES:
+            raise ValidationError(f"{self.name}: engine '{self.engine}' not one of {ENGINES}")
         if not (isinstance(self.support_gap, (int, float)) and 0.0 < self.support_gap <= 0.1):
             raise ValidationError(f"{self.name}: support_gap must be in (0, 0.1] m, got {self.support_gap!r}")
         if self.fall_rate_deg is not None and not (
@@ -392,9 +400,71 @@ class _KernelPredictor(Predictor):
                     val = val + self._contact_log(c, Pose(o_ok.p[r], o_ok.q[r]), f_ok[r])
                 return val
 
-            res = maximise(objective, init, self.de_settings, rng, project=lambda c: normalise_quats(c, self.param))
-            best[ok] = res.x
+            if self._compiled_ok():
+                best[ok] = self._maximise_compiled(init, prepared, act, o_ok, f_ok, rng)
+            else:
+                res = maximise(objective, init, self.de_settings, rng,
+                               project=lambda c: normalise_quats(c, self.param))
+                best[ok] = res.x
         return from_vectors(best, self.param), conf
+
+    def _compiled_ok(self) -> bool:
+        return self.engine == "compiled" and self.param != "euler" and _shape_parts(self.shape_) is not None
+
+    def _maximise_compiled(
+        self, init: FloatArray, prepared: list[Any], act: NDArray[np.bool_], obj: Pose, finger_next: FloatArray,
+        rng: np.random.Generator,
+    ) -> FloatArray:
+        """:func:`~pushpredict_core.de.maximise` of the objective of :meth:`predict_motion`, each generation
+        one compiled call (:mod:`pushpredict_core.compiled`); the same random numbers in the same order."""
+        from pushpredict_core import compiled as cc
+
+        parts = _shape_parts(self.shape_)
+        assert parts is not None
+        kinds, rots, centres, dims = parts
+        k = init.shape[0]
+        vpos = np.stack([p["yt_pos"] for _f, _g, _i, p in prepared])
+        vquat = np.stack([p["yt_quat"] for _f, _g, _i, p in prepared])
+        const = np.stack([p["c"] for _f, _g, _i, p in prepared])
+        yscale = np.stack([f.y_space_.scale for f, _g, _i, _p in prepared])
+        frames = np.zeros((len(prepared), k, 7))
+        has_frame = np.zeros(len(prepared), dtype=np.bool_)
+        for i, (_f, g, _i, _p) in enumerate(prepared):
+            if g is not None:
+                frames[i] = np.concatenate([g.p, g.q], axis=1)
+                has_frame[i] = True
+        objv = np.ascontiguousarray(np.concatenate([obj.p, obj.q], axis=1))
+        fin = np.ascontiguousarray(finger_next, dtype=np.float64)
+        outline = self._outline()
+        act_c = np.ascontiguousarray(act)
+
+        def objective(c: FloatArray, rows: NDArray[np.int64]) -> FloatArray:
+            return cc.evaluate(c, rows, vpos, vquat, const, yscale, frames, has_frame, act_c,
+                               bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
+                               float(self.finger_radius), float(self.contact_tolerance))
+
+        st = self.de_settings
+        pop = np.array(init, dtype=np.float64)
+        cc.normalise(pop)
+        _k, p, dim = pop.shape
+        val = objective(pop, np.arange(k))
+        best = np.max(val, axis=1)
+        stall = np.zeros(k, dtype=np.int64)
+        live = np.arange(k)
+        for _gen in range(st.generations):
+            n = live.shape[0]
+            r1 = rng.integers(1, p, size=(n, p))
+            r2 = rng.integers(1, p - 1, size=(n, p))
+            r3 = rng.integers(1, p - 2, size=(n, p))
+            cross = rng.random((n, p, dim))
+            forced = rng.integers(0, dim, size=(n, p))
+            trial = cc.trials(pop, live, r1, r2, r3, cross, forced, float(st.crossover), float(st.weight))
+            tval = objective(trial, live)
+            live = cc.select(pop, val, best, stall, live, trial, tval, float(st.tol), int(st.patience))
+            if live.size == 0:
+                break
+        arg = np.argmax(val, axis=1)
+        return pop[np.arange(k), arg]
 
     def _geometry(self) -> tuple[FloatArray, FloatArray]:
         """Outline points ``(P, 3)`` and centre of mass ``(3,)`` of the current shape (cached)."""
@@ -515,6 +585,30 @@ class _KernelPredictor(Predictor):
             lk = lk - np.sum(np.log(bw)) - 0.5 * bw.size * np.log(2 * np.pi)
             outs.append(lk)
         return np.stack(outs, axis=0)
+
+
+def _shape_parts(shape: Shape) -> tuple[NDArray[np.int64], FloatArray, FloatArray, FloatArray] | None:
+    """The shape's parts as :func:`pushpredict_core.compiled.evaluate` takes them (kinds, rotations,
+    centres, dimensions), or ``None`` where the shape's closest points are not those of its parts."""
+    if type(shape).closest_points is not Shape.closest_points:
+        return None
+    kinds, rots, centres, dims = [], [], [], []
+    for part in shape._parts:
+        r, c = part._frame
+        if isinstance(part, BoxPart):
+            kinds.append(0)
+            dims.append([float(v) for v in part.half])
+        elif isinstance(part, CylinderPart):
+            kinds.append(1)
+            dims.append([float(part.radius), float(part.half_length), 0.0])
+        else:
+            return None
+        rots.append(np.asarray(r, dtype=np.float64))
+        centres.append(np.asarray(c, dtype=np.float64))
+    if not kinds:
+        return None
+    return (np.asarray(kinds, dtype=np.int64), np.ascontiguousarray(rots), np.ascontiguousarray(centres),
+            np.ascontiguousarray(dims))
 
 
 @register

@@ -1,0 +1,305 @@
+"""Compiled inner loop of the kernel predictors' optimiser (numba).
+
+One call of :func:`de_generation` does what one generation of
+:func:`pushpredict_core.de.maximise` does with the KDEF objective of
+:meth:`~pushpredict_core.predictors.kdef._KernelPredictor.predict_motion`
+(log product of the factors' kernel sums, eq. 27, plus the contact term of
+:mod:`pushpredict_core.contact`): mutation, crossover, re-normalisation of the
+quaternion, evaluation and selection, for every live problem, without a numpy
+temporary per operation.  The random numbers are drawn by the caller with the
+same calls, in the same order, as :func:`~pushpredict_core.de.maximise`, so
+the optimiser walks the same path; only the last bits of the objective differ
+(sums are accumulated in another order than numpy's and BLAS's), which can flip
+a comparison of two nearly equal candidates now and then.  The test
+``tests/pushpredict_core/test_compiled.py`` checks every kernel against the numpy
+code it replaces, and ``bench/bench_kdef.py`` measures E_av^norm of both.
+
+Frames and shapes: candidates ``c`` are body-frame object motions
+``m = T^{B_t,B_t+1}`` as ``[p, q]`` vectors (``(K, P, 7)``); factor frames ``G``
+are ``[p, q]`` rows ``(F, K, 7)``; ``obj`` the current object poses ``B_t``
+``(K, 7)`` and ``finger`` the next finger centres ``A_t+1`` ``(K, 3)``, table frame.
+Shape parts: ``kind`` 0 = box (``dims`` = half extents), 1 = cylinder along the
+local ``x`` axis (``dims`` = radius, half length, 0), each with rotation ``R``
+``(3, 3)`` and centre ``(3,)`` in the object frame.
+
+Written by hand: the objective is this project's own, so no library provides it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _qmul(a: FloatArray, b: FloatArray, out: FloatArray) -> None:
+    ax, ay, az, aw = a[0], a[1], a[2], a[3]
+    bx, by, bz, bw = b[0], b[1], b[2], b[3]
+    out[0] = aw * bx + ax * bw + ay * bz - az * by
+    out[1] = aw * by - ax * bz + ay * bw + az * bx
+    out[2] = aw * bz + ax * by - ay * bx + az * bw
+    out[3] = aw * bw - ax * bx - ay * by - az * bz
+
+
+@_jit
+def _qrot(q: FloatArray, v: FloatArray, out: FloatArray) -> None:
+    ux, uy, uz, w = q[0], q[1], q[2], q[3]
+    vx, vy, vz = v[0], v[1], v[2]
+    cx = uy * vz - uz * vy
+    cy = uz * vx - ux * vz
+    cz = ux * vy - uy * vx
+    out[0] = vx + 2.0 * (w * cx + (uy * cz - uz * cy))
+    out[1] = vy + 2.0 * (w * cy + (uz * cx - ux * cz))
+    out[2] = vz + 2.0 * (w * cz + (ux * cy - uy * cx))
+
+
+@_jit
+def _conjugate(m: FloatArray, g: FloatArray, out: FloatArray, tmp: FloatArray) -> None:
+    """``G^-1 M G`` of poses ``[p, q]`` (7,) as a vector with ``w >= 0`` (features.conjugate + to_vectors)."""
+    # M G
+    _qrot(m[3:7], g[0:3], tmp[0:3])
+    mg_p0, mg_p1, mg_p2 = m[0] + tmp[0], m[1] + tmp[1], m[2] + tmp[2]
+    _qmul(m[3:7], g[3:7], tmp[3:7])
+    gi_q = np.empty(4)
+    gi_q[0], gi_q[1], gi_q[2], gi_q[3] = -g[3], -g[4], -g[5], g[6]
+    # G^-1 = (-R^T p, q*)
+    _qrot(gi_q, g[0:3], tmp[7:10])
+    v = np.empty(3)
+    v[0], v[1], v[2] = mg_p0, mg_p1, mg_p2
+    _qrot(gi_q, v, out[0:3])
+    out[0] = -tmp[7] + out[0]
+    out[1] = -tmp[8] + out[1]
+    out[2] = -tmp[9] + out[2]
+    _qmul(gi_q, tmp[3:7], out[3:7])
+    if out[6] < 0.0:
+        for i in range(3, 7):
+            out[i] = -out[i]
+
+
+@_jit
+def _signed_distance(c: FloatArray, kinds: IntArray, rots: FloatArray, centres: FloatArray,
+                     dims: FloatArray) -> float:
+    """Signed distance of point ``c`` (object frame) to the union of the parts (shapes.Shape.closest_points)."""
+    best = np.inf
+    for k in range(kinds.shape[0]):
+        d0, d1, d2 = c[0] - centres[k, 0], c[1] - centres[k, 1], c[2] - centres[k, 2]
+        r = rots[k]
+        l0 = d0 * r[0, 0] + d1 * r[1, 0] + d2 * r[2, 0]
+        l1 = d0 * r[0, 1] + d1 * r[1, 1] + d2 * r[2, 1]
+        l2 = d0 * r[0, 2] + d1 * r[1, 2] + d2 * r[2, 2]
+        if kinds[k] == 0:
+            h0, h1, h2 = dims[k, 0], dims[k, 1], dims[k, 2]
+            e0 = l0 - min(max(l0, -h0), h0)
+            e1 = l1 - min(max(l1, -h1), h1)
+            e2 = l2 - min(max(l2, -h2), h2)
+            out = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            if out > 0.0:
+                sd = out
+            else:
+                sd = -min(h0 - abs(l0), min(h1 - abs(l1), h2 - abs(l2)))
+        else:
+            rad, hl = dims[k, 0], dims[k, 1]
+            rho = math.sqrt(l1 * l1 + l2 * l2)
+            if abs(l0) <= hl and rho <= rad:
+                sd = -min(rad - rho, hl - abs(l0))
+            else:
+                xc = min(max(l0, -hl), hl)
+                rc = min(rho, rad)
+                if rho > 1e-15:
+                    u1, u2 = l1 / rho, l2 / rho
+                else:
+                    u1, u2 = 0.0, 1.0
+                e0, e1, e2 = l0 - xc, l1 - rc * u1, l2 - rc * u2
+                sd = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if sd < best:
+            best = sd
+    return best
+
+
+@_jit
+def evaluate(
+    cand: FloatArray,
+    rows: IntArray,
+    vpos: FloatArray,
+    vquat: FloatArray,
+    const: FloatArray,
+    yscale: FloatArray,
+    frames: FloatArray,
+    has_frame: NDArray[np.bool_],
+    active: NDArray[np.bool_],
+    contact: bool,
+    obj: FloatArray,
+    finger: FloatArray,
+    outline: FloatArray,
+    kinds: IntArray,
+    rots: FloatArray,
+    centres: FloatArray,
+    dims: FloatArray,
+    radius: float,
+    tol: float,
+) -> FloatArray:
+    """The KDEF objective of candidates ``cand`` ``(n, P, 7)`` of problems ``rows`` ``(n,)`` -> ``(n, P)``.
+
+    Factor constants (``F`` factors, ``K`` problems, ``m`` samples; FactorDensity.prepare):
+    ``vpos`` ``(F, K, 3, m)``, ``vquat`` ``(F, K, 4, m)`` scaled sample outputs, ``const`` ``(F, K, m)``,
+    ``yscale`` ``(F, 7)`` inverse output bandwidths; ``frames`` ``(F, K, 7)`` with ``has_frame`` ``(F,)``;
+    ``active`` ``(K, F)``.  With ``contact`` the term ``-((d_finger + d_table) / tol)^2 / 2`` is added.
+    """
+    n, p = cand.shape[0], cand.shape[1]
+    n_f, m = vpos.shape[0], vpos.shape[3]
+    out = np.zeros((n, p))
+    y = np.empty(7)
+    mv = np.empty(7)
+    tmp = np.empty(10)
+    s = np.empty(m)
+    c_in = np.empty(3)
+    c_new = np.empty(3)
+    rel = np.empty(3)
+    qc = np.empty(4)
+    nq = np.empty(4)
+    pt = np.empty(3)
+    for i in range(n):
+        r = rows[i]
+        if contact:
+            # A_t+1 in B_t: qrot(q*, a) - qrot(q*, p)
+            qc[0], qc[1], qc[2], qc[3] = -obj[r, 3], -obj[r, 4], -obj[r, 5], obj[r, 6]
+            _qrot(qc, obj[r, 0:3], tmp[0:3])
+            _qrot(qc, finger[r], c_in)
+            for a in range(3):
+                c_in[a] = c_in[a] + -tmp[a]
+        for j in range(p):
+            c = cand[i, j]
+            nrm = math.sqrt(c[3] * c[3] + c[4] * c[4] + c[5] * c[5] + c[6] * c[6])
+            nrm = max(nrm, 1e-300)
+            for a in range(3):
+                mv[a] = c[a]
+            for a in range(3, 7):
+                mv[a] = c[a] / nrm
+            total = 0.0
+            for f in range(n_f):
+                if not active[r, f]:
+                    continue
+                if has_frame[f]:
+                    _conjugate(mv, frames[f, r], y, tmp)
+                else:
+                    for a in range(7):
+                        y[a] = c[a]
+                sc = yscale[f]
+                u0, u1, u2 = y[0] * sc[0], y[1] * sc[1], y[2] * sc[2]
+                u3, u4, u5, u6 = y[3] * sc[3], y[4] * sc[4], y[5] * sc[5], y[6] * sc[6]
+                uu = u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3 + u4 * u4 + u5 * u5 + u6 * u6
+                vp, vq, cs = vpos[f, r], vquat[f, r], const[f, r]
+                mx = -np.inf
+                for k in range(m):
+                    v = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
+                         + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
+                    s[k] = v
+                    if v > mx:
+                        mx = v
+                if mx == -np.inf:
+                    total = -np.inf
+                    continue
+                acc = 0.0
+                for k in range(m):
+                    acc += math.exp(s[k] - mx)
+                total += mx + math.log(acc) - 0.5 * uu
+            if contact:
+                # finger depth: the sphere centre in B_t m is m^-1 c
+                qc[0], qc[1], qc[2], qc[3] = -mv[3], -mv[4], -mv[5], mv[6]
+                for a in range(3):
+                    rel[a] = c_in[a] - mv[a]
+                _qrot(qc, rel, c_new)
+                d = _signed_distance(c_new, kinds, rots, centres, dims)
+                fd = max(radius - d, 0.0)
+                # table depth of the outline at B_t m
+                _qmul(obj[r, 3:7], mv[3:7], nq)
+                _qrot(obj[r, 3:7], mv[0:3], tmp[0:3])
+                pz = obj[r, 2] + tmp[2]
+                zmin = np.inf
+                for o in range(outline.shape[0]):
+                    _qrot(nq, outline[o], pt)
+                    z = pz + pt[2]
+                    if z < zmin:
+                        zmin = z
+                td = max(-zmin, 0.0)
+                e = (fd + td) / tol
+                total += -0.5 * (e * e)
+            out[i, j] = total
+    return out
+
+
+@_jit
+def normalise(c: FloatArray) -> None:
+    """Re-normalise and canonicalise (``w >= 0``) the quaternions of candidates ``(n, P, 7)`` in place."""
+    for i in range(c.shape[0]):
+        for j in range(c.shape[1]):
+            q = c[i, j, 3:7]
+            nrm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-300)
+            sign = -1.0 if q[3] / nrm < 0.0 else 1.0
+            for a in range(4):
+                q[a] = sign * (q[a] / nrm)
+
+
+@_jit
+def trials(pop: FloatArray, live: IntArray, r1: IntArray, r2: IntArray, r3: IntArray,
+           cross_u: FloatArray, forced: IntArray, crossover: float, weight: float) -> FloatArray:
+    """DE/rand/1/bin trial candidates of the live problems ``(n, P, D)`` (de.maximise's offsets), normalised."""
+    n, p, dim = live.shape[0], pop.shape[1], pop.shape[2]
+    out = np.empty((n, p, dim))
+    for i in range(n):
+        sub = pop[live[i]]
+        for j in range(p):
+            b2 = r2[i, j] + (1 if r2[i, j] >= r1[i, j] else 0)
+            lo, hi = min(r1[i, j], b2), max(r1[i, j], b2)
+            b3 = r3[i, j] + (1 if r3[i, j] >= lo else 0)
+            b3 = b3 + (1 if b3 >= hi else 0)
+            a, b, c = sub[(j + r1[i, j]) % p], sub[(j + b2) % p], sub[(j + b3) % p]
+            for d in range(dim):
+                if cross_u[i, j, d] < crossover or d == forced[i, j]:
+                    out[i, j, d] = a[d] + weight * (b[d] - c[d])
+                else:
+                    out[i, j, d] = sub[j, d]
+    normalise(out)
+    return out
+
+
+@_jit
+def select(pop: FloatArray, val: FloatArray, best: FloatArray, stall: IntArray, live: IntArray,
+           trial: FloatArray, tval: FloatArray, tol: float, patience: int) -> IntArray:
+    """de.maximise's selection and early stop, in place on ``pop``, ``val``, ``best``, ``stall``;
+    returns the problems still live."""
+    n, p, dim = trial.shape[0], trial.shape[1], trial.shape[2]
+    keep = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        r = live[i]
+        nb = -np.inf
+        for j in range(p):
+            if tval[i, j] >= val[r, j]:
+                for d in range(dim):
+                    pop[r, j, d] = trial[i, j, d]
+                val[r, j] = tval[i, j]
+            if j == 0 or val[r, j] > nb:
+                nb = val[r, j]
+        old = best[r]
+        fin = math.isfinite(nb)
+        if fin and math.isfinite(old):
+            gain = nb - old
+        elif fin:
+            gain = np.inf
+        else:
+            gain = 0.0
+        best[r] = nb
+        if patience > 0:
+            stall[r] = stall[r] + 1 if gain <= tol else 0
+            keep[i] = stall[r] < patience
+        else:
+            keep[i] = True
+    return live[keep]

@@ -1,0 +1,105 @@
+"""The compiled optimiser (pushpredict_core.compiled) against the numpy code it replaces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sliding_block import sliding_episodes
+
+from pushpredict_core import compiled as cc
+from pushpredict_core.contact import candidate_depths, outline_points
+from pushpredict_core.features import Pose
+from pushpredict_core.kde import normalise_quats
+from pushpredict_core.predictors import make_predictor
+from pushpredict_core.predictors.kdef import _shape_parts
+from pushpredict_core.shapes import Box, Cylinder, Shape
+
+KW = {"param": "quat", "bandwidths": "rule-of-thumb", "m_max": 30, "population": 12, "generations": 8}
+
+
+@pytest.fixture(scope="module")
+def data():
+    return sliding_episodes(30, 21, 25), sliding_episodes(4, 22, 25)
+
+
+def _arrays(eps):
+    return (np.stack([e.finger_pos for e in eps]), np.stack([e.finger_quat for e in eps]),
+            np.stack([e.object_pos[0] for e in eps]), np.stack([e.object_quat[0] for e in eps]))
+
+
+def _unit(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    q = rng.normal(size=(*shape, 4))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("shape", [Box(size=(0.1, 0.08, 0.15)), Cylinder(radius=0.04, length=0.15)])
+def test_contact_term_matches_contact_module(shape: Shape) -> None:
+    """The compiled finger and table depths are contact.candidate_depths' (brute-force reference)."""
+    rng = np.random.default_rng(0)
+    k, p = 5, 40
+    obj = Pose(rng.normal(0.0, 0.03, (k, 3)) + np.array([0, 0, 0.07]), _unit(rng, (k,)))
+    finger = obj.p + rng.normal(0.0, 0.05, (k, 3))
+    cand = np.concatenate([rng.normal(0.0, 0.02, (k, p, 3)), _unit(rng, (k, p)) * [0.2, 0.2, 0.2, 1.0]], axis=2)
+    cand = normalise_quats(cand, "quat")
+    outline = outline_points(shape)
+    fd, td = candidate_depths(shape, outline, obj, finger, Pose(cand[..., :3], cand[..., 3:]), 0.01)
+    assert np.any(fd > 0) and np.any(td > 0) and np.any((fd == 0) & (td == 0))
+    ref = -0.5 * ((fd + td) / 1e-3) ** 2
+    parts = _shape_parts(shape)
+    assert parts is not None
+    z = np.zeros((0, k, 3, 1))
+    got = cc.evaluate(cand, np.arange(k), z, np.zeros((0, k, 4, 1)), np.zeros((0, k, 1)), np.zeros((0, 7)),
+                      np.zeros((0, k, 7)), np.zeros(0, dtype=np.bool_), np.ones((k, 0), dtype=np.bool_), True,
+                      np.concatenate([obj.p, obj.q], axis=1), finger, outline, *parts, 0.01, 1e-3)
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_objective_matches_numpy_objective(data) -> None:
+    """Log product of the factors plus contact term, compiled = kdef's numpy objective (to rounding)."""
+    train, test = data
+    m = make_predictor("KDEF-GA", **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    t = 5
+    finger, finger_next = Pose(fp[:, t], fq[:, t]), Pose(fp[:, t + 1], fq[:, t + 1])
+    obj = Pose(op, oq)
+    q, active, _conf = m._prepare(finger, finger_next, obj)
+    assert np.all(active)
+    rng = np.random.default_rng(1)
+    cand = normalise_quats(m._proposals(q, active, 16, rng), "quat")
+    prepared = [(f, g, idx, f.prepare(idx, lw)) for f, g, idx, lw in q]
+    rows = np.array([2, 0, 3])
+    ref = m._log_product(cand[rows], rows, prepared, active) + m._contact_log(
+        cand[rows], Pose(obj.p[rows], obj.q[rows]), finger_next.p[rows])
+    parts = _shape_parts(m.shape_)
+    assert parts is not None
+    frames = np.stack([np.zeros((len(test), 7)) if g is None else np.concatenate([g.p, g.q], axis=1)
+                       for _f, g, _i, _p in prepared])
+    got = cc.evaluate(cand[rows], rows, np.stack([p["yt_pos"] for *_, p in prepared]),
+                      np.stack([p["yt_quat"] for *_, p in prepared]), np.stack([p["c"] for *_, p in prepared]),
+                      np.stack([f.y_space_.scale for f, *_ in prepared]), frames,
+                      np.array([g is not None for _f, g, _i, _p in prepared]), active, True,
+                      np.concatenate([obj.p, obj.q], axis=1), finger_next.p, m._outline(), *parts,
+                      m.finger_radius, m.contact_tolerance)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["KDEF-GA", "KDEF-G", "KDE-GA"])
+def test_compiled_rollouts_equal_numpy_rollouts(name: str, data) -> None:
+    """Same settings, same seed: the compiled engine predicts what the numpy reference predicts."""
+    train, test = data
+    m = make_predictor(name, **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    out = {}
+    for engine in ("numpy", "compiled"):
+        m.engine = engine
+        out[engine] = m.rollout(fp, fq, op, oq, rng=3)
+    for a, b in zip(out["numpy"], out["compiled"], strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+
+
+def test_engine_setting_is_checked(data) -> None:
+    train, _test = data
+    from pushpredict_core.errors import ValidationError
+
+    with pytest.raises(ValidationError, match="engine 'gpu' not one of"):
+        make_predictor("KDEF-GA", engine="gpu", **KW).fit(train[:2])
