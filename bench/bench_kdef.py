@@ -3,7 +3,11 @@
 Data: 700 synthetic sliding-block pushes of 150 steps (105,000 steps; see
 ``tests/pushpredict_core/sliding_block.py``) and 64 test pushes.
 
-Baseline ("naive", measured in the same run): the same model with every
+Current vs new, measured in the same run on the same fitted model: ``engine="numpy"`` (the
+reference implementation) and ``engine="compiled"`` (each optimiser generation in numba), with
+the same seed; the output states the largest difference of their predictions.
+
+With ``--naive`` also the baseline ("naive"): the same model with every
 factor's neighbour search replaced by a full scan computing each sample's
 distance with unfused per-dimension kernels and a full ``argsort``, and the
 optimiser's kernel sums evaluated by broadcasting over ``(K, P, m, D)``
@@ -11,7 +15,7 @@ instead of the matrix-product expansion.  Its 64-rollout time is measured on
 the first ``--naive-steps`` steps and scaled to 150 (stated in the output).
 
 Run on one core: ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_kdef.py
-[--pushes 700] [--profile]``.
+[--pushes 700] [--repeat 3] [--naive] [--profile]``.
 """
 
 from __future__ import annotations
@@ -34,9 +38,6 @@ from sliding_block import sliding_episodes
 from pushpredict_core.kde import FactorDensity, _logsumexp
 from pushpredict_core.metrics import push_errors, step_errors, summarise
 from pushpredict_core.predictors import make_predictor
-from pushpredict_core.predictors.kdef import KDEFGA
-
-FAST = {"m_max": 50, "population": 16, "generations": 12}
 
 
 def _naive(f: FactorDensity) -> None:
@@ -81,8 +82,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pushes", type=int, default=700)
     ap.add_argument("--steps", type=int, default=150)
+    ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median; 64 rollouts: 1 + repeat // 3)")
+    ap.add_argument("--naive", action="store_true", help="also time the naive scan (slow)")
     ap.add_argument("--naive-steps", type=int, default=10)
-    ap.add_argument("--profile", action="store_true", help="print where the 64-rollout time goes")
+    ap.add_argument("--profile", action="store_true", help="print where the 64-rollout time goes (compiled)")
     args = ap.parse_args()
 
     train = sliding_episodes(args.pushes, 1, args.steps)
@@ -93,47 +96,58 @@ def main() -> int:
     oq = np.stack([e.object_quat[0] for e in test])
     pts = test[0].shape.sample_points(100, 0)
     n_steps = sum(e.n_steps for e in train)
-    print(f"data: {args.pushes} pushes, {n_steps} training steps; KDEF-GA quat; one core")
+    print(f"data: {args.pushes} pushes, {n_steps} training steps; KDEF-GA quat (defaults: learned bandwidths, "
+          "contact term); one core")
 
     def score(pp: np.ndarray, pq: np.ndarray) -> float:
         e, r = step_errors(np.stack([x.object_pos for x in test]), np.stack([x.object_quat for x in test]),
                            pp, pq, pts)
         return summarise([push_errors(e[k], r[k]) for k in range(len(test))]).E_av_norm
 
-    results = {}
-    for label, kw in (("default", {}), ("fast", FAST)):
-        t_fit, model = _time(lambda kw=kw: make_predictor("KDEF-GA", param="quat", **kw).fit(train), 3)
-        t1, _ = _time(lambda m=model: m.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), 3)
-        prof = cProfile.Profile() if (args.profile and label == "default") else None
+    t_fit, model = _time(lambda: make_predictor("KDEF-GA", param="quat").fit(train), 1)
+    print(f"fit {t_fit:.1f} s (CPU {CPU[-1]:.1f} s)")
+    model.engine = "compiled"
+    model.rollout(fp[:1, :3], fq[:1, :3], op[:1], oq[:1], rng=0)  # compile (or load numba's cache) first
+    rows: dict[str, tuple[float, float, float, float, Any]] = {}
+    r64 = 1 + args.repeat // 3
+    for engine in ("numpy", "compiled"):
+        model.engine = engine
+        t1, _ = _time(lambda: model.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), args.repeat)
+        c1 = CPU[-1]
+        prof = cProfile.Profile() if (args.profile and engine == "compiled") else None
         if prof:
             prof.enable()
-        t64, (pp, pq, _) = _time(lambda m=model: m.rollout(fp, fq, op, oq, rng=0), 1)
+        t64, out = _time(lambda: model.rollout(fp, fq, op, oq, rng=0), r64)
         if prof:
             prof.disable()
             s = io.StringIO()
-            pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(10)
+            pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
             print(s.getvalue())
-        results[label] = (model, t_fit, t1, t64)
-        c_fit, c1, c64 = CPU[-3:]
-        print(f"[{label}] settings {kw or 'defaults'}: fit {t_fit:.2f} s, one rollout {t1:.3f} s, "
-              f"64 rollouts {t64:.2f} s (CPU {c_fit:.2f} / {c1:.3f} / {c64:.2f} s), "
-              f"E_av_norm(64 test pushes) {score(pp, pq):.3f}")
-
-    model, _, t1, t64 = results["default"]
-    naive = KDEFGA(param="quat").fit(train)
-    for f in naive.factors_:
-        _naive(f)
-    tn1, _ = _time(lambda: naive.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), 1)
-    ns = min(args.naive_steps, args.steps)
-    tn64_part, _ = _time(lambda: naive.rollout(fp[:, :ns + 1], fq[:, :ns + 1], op, oq, rng=0), 1)
-    tn64 = tn64_part * args.steps / ns
-    print(f"[naive]   one rollout {tn1:.2f} s; 64 rollouts {tn64:.1f} s "
-          f"(measured {tn64_part:.2f} s on {ns} steps, scaled to {args.steps})")
-    print(f"ratio naive/default: one rollout {tn1 / t1:.1f}x, 64 rollouts {tn64 / t64:.1f}x")
-    print(f"ratio naive/fast:    one rollout {tn1 / results['fast'][2]:.1f}x, "
-          f"64 rollouts {tn64 / results['fast'][3]:.1f}x")
-    print("targets: one rollout < 1 s, 64 rollouts < 10 s (wall times suffer when other jobs share the cores;"
-          " CPU times are given in brackets)")
+        rows[engine] = (t1, c1, t64, CPU[-1], out)
+        label = "current (numpy reference)" if engine == "numpy" else "new (compiled)"
+        print(f"[{label}] one rollout {t1:.3f} s (CPU {c1:.3f}), 64 rollouts {t64:.2f} s (CPU {CPU[-1]:.2f}), "
+              f"E_av_norm(64 test pushes) {score(out[0], out[1]):.4f}")
+    ref, new = rows["numpy"][4], rows["compiled"][4]
+    dp = float(np.max(np.abs(ref[0] - new[0])))
+    dq = float(np.max(np.abs(ref[1] - new[1])))
+    print(f"equality: max |position difference| {dp:.3g} m, max |quaternion difference| {dq:.3g} over "
+          f"64 x {args.steps} steps (compiled vs reference, same seed)")
+    print(f"ratio current/new: one rollout {rows['numpy'][0] / rows['compiled'][0]:.2f}x "
+          f"(CPU {rows['numpy'][1] / rows['compiled'][1]:.2f}x), 64 rollouts "
+          f"{rows['numpy'][2] / rows['compiled'][2]:.2f}x (CPU {rows['numpy'][3] / rows['compiled'][3]:.2f}x)")
+    if args.naive:
+        naive = make_predictor("KDEF-GA", param="quat", bandwidth_scales=model.learned_scales(),
+                               engine="numpy").fit(train)
+        for f in naive.factors_:
+            _naive(f)
+        tn1, _ = _time(lambda: naive.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), 1)
+        ns = min(args.naive_steps, args.steps)
+        tn64_part, _ = _time(lambda: naive.rollout(fp[:, :ns + 1], fq[:, :ns + 1], op, oq, rng=0), 1)
+        tn64 = tn64_part * args.steps / ns
+        print(f"[naive]   one rollout {tn1:.2f} s; 64 rollouts {tn64:.1f} s "
+              f"(measured {tn64_part:.2f} s on {ns} steps, scaled to {args.steps})")
+    print("targets (issue 16): one rollout <= 0.1 s, 64 rollouts <= 2 s (wall times suffer when other jobs "
+          "share the cores; CPU times are given in brackets)")
     return 0
 
 

@@ -61,7 +61,7 @@ def check_rollout_inputs(
 
 
 def step_loop(
-    model: Predictor,
+    model: Predictor | _Sampling,
     finger_pos: FloatArray,
     finger_quat: FloatArray,
     object_pos0: FloatArray,
@@ -111,3 +111,62 @@ def rollout(
     confidence : ``(K, T+1)`` per-step confidence in ``[0, 1]`` (1 at step 0).
     """
     return model.rollout(finger_pos, finger_quat, object_pos0, object_quat0, rng=rng)
+
+
+def sampled_rollouts(
+    model: Predictor,
+    finger_pos: ArrayLike,
+    finger_quat: ArrayLike,
+    object_pos0: ArrayLike,
+    object_quat0: ArrayLike,
+    n_samples: int,
+    *,
+    rng: np.random.Generator | int | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``n_samples`` sampled open-loop rollouts of each of ``K`` pushes (multi-hypothesis).
+
+    Each step draws one next pose per rollout from the model's conditional density
+    (``model.sample_step``, e.g. :meth:`~pushpredict_core.predictors.kdef._KernelPredictor.sample_step`)
+    instead of taking its mode, so the spread of the rollouts shows how far the object may be from
+    the prediction.  Inputs as :func:`rollout`; returns positions ``(K, S, T+1, 3)``, quaternions
+    ``(K, S, T+1, 4)`` and confidences ``(K, S, T+1)``.  Predictors without ``sample_step`` raise.
+    """
+    if not hasattr(model, "sample_step"):
+        raise ValidationError(f"{model.name}: has no conditional density to sample rollouts from")
+    if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
+        raise ValidationError(f"n_samples: must be a positive integer, got {n_samples!r}")
+    model._require_fit()
+    fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
+    k, t1 = fp.shape[:2]
+    s = int(n_samples)
+    rep = np.repeat(np.arange(k), s)
+    pos, quat, conf = step_loop(_Sampling(model), fp[rep], fq[rep], op[rep], oq[rep], np.random.default_rng(rng))
+    return pos.reshape(k, s, t1, 3), quat.reshape(k, s, t1, 4), conf.reshape(k, s, t1)
+
+
+class _Sampling:
+    """A predictor seen through its ``sample_step`` (for :func:`step_loop`)."""
+
+    def __init__(self, model: Predictor) -> None:
+        self.model = model
+
+    def step(self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator) -> tuple[Pose, FloatArray]:
+        out: tuple[Pose, FloatArray] = self.model.sample_step(finger, finger_next, obj, rng)  # type: ignore[attr-defined]
+        return out
+
+
+def spread(pos: FloatArray, quat: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per-step spread of sampled rollouts ``(K, S, T+1, 3/4)``, each ``(K, T+1)``: position standard
+    deviation ``sqrt(mean |p - mean p|^2)`` (m) and rotation standard deviation, the RMS angle between
+    each sample and the mean rotation (normalised mean of the sign-aligned quaternions; rad)."""
+    dp = pos - pos.mean(axis=1, keepdims=True)
+    pos_std = np.sqrt(np.mean(np.sum(dp * dp, axis=-1), axis=1))
+    # mean rotation: the normalised mean of sign-aligned quaternions (aligned to the first sample)
+    ref = quat[:, :1]
+    sign = np.where(np.sum(quat * ref, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    mq = np.sum(quat * sign, axis=1, keepdims=True)
+    mq = mq / np.maximum(np.linalg.norm(mq, axis=-1, keepdims=True), 1e-300)
+    cosang = np.clip(np.abs(np.sum(quat * mq, axis=-1)), 0.0, 1.0)
+    ang = 2.0 * np.arccos(cosang)
+    rot_std = np.sqrt(np.mean(ang * ang, axis=1))
+    return pos_std, rot_std

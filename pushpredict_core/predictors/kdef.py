@@ -515,7 +515,10 @@ class _KernelPredictor(Predictor):
         """Next object poses (eq. 27's mode); with ``contact_constraint`` any penetration of the
         finger left by the optimiser is resolved by :func:`~pushpredict_core.contact.resolve_finger`."""
         motion, conf = self.predict_motion(finger, finger_next, obj, rng)
-        nxt = compose(obj, motion)
+        return self._settle(compose(obj, motion), finger_next), conf
+
+    def _settle(self, nxt: Pose, finger_next: Pose) -> Pose:
+        """With ``contact_constraint``: resolve finger penetration and let unsupported objects fall."""
         if self.contact_constraint:
             nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
             rate = self._fall_rate()
@@ -526,7 +529,16 @@ class _KernelPredictor(Predictor):
                                                   np.radians(rate))
                 if np.any(settled):  # a fall must not end inside the finger either
                     nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
-        return nxt, conf
+        return nxt
+
+    def sample_step(
+        self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator
+    ) -> tuple[Pose, FloatArray]:
+        """One sampled next pose per query (:meth:`sample` with ``n = 1``), contact-resolved as
+        :meth:`step` resolves its mode: a step of a sampled rollout
+        (:func:`pushpredict_core.rollout.sampled_rollouts`)."""
+        nxt, conf = self.sample(finger, finger_next, obj, 1, rng)
+        return self._settle(Pose(nxt.p[:, 0], nxt.q[:, 0]), finger_next), conf
 
     def sample(
         self, finger: Pose, finger_next: Pose, obj: Pose, n: int, rng: np.random.Generator

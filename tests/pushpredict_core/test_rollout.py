@@ -8,7 +8,7 @@ from sliding_block import sliding_episodes
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.predictors import make_predictor
-from pushpredict_core.rollout import rollout
+from pushpredict_core.rollout import rollout, sampled_rollouts, spread
 
 
 @pytest.fixture(scope="module")
@@ -61,3 +61,28 @@ def test_bad_inputs(eps, change, msg) -> None:
     m = make_predictor("static").fit(eps[:1])
     with pytest.raises(ValidationError, match=msg):
         rollout(m, *change(*_arrays(eps[:2])))
+
+
+def test_sampled_rollouts_spread_and_errors(eps) -> None:
+    m = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb", generations=4).fit(eps)
+    fp, fq, op, oq = _arrays(eps[:2])
+    pos, quat, conf = sampled_rollouts(m, fp, fq, op, oq, 5, rng=1)
+    assert pos.shape == (2, 5, fp.shape[1], 3) and quat.shape == (2, 5, fp.shape[1], 4)
+    assert conf.shape == (2, 5, fp.shape[1])
+    np.testing.assert_allclose(pos[:, :, 0], np.repeat(op[:, None], 5, axis=1))
+    again = sampled_rollouts(m, fp, fq, op, oq, 5, rng=1)
+    np.testing.assert_array_equal(again[0], pos)
+    ps, rs = spread(pos, quat)
+    assert ps.shape == rs.shape == (2, fp.shape[1])
+    assert np.all(ps[:, 0] == 0) and np.all(ps[:, -1] > 0) and np.all(np.isfinite(rs))
+    # brute force: the RMS distance to the mean position
+    ref = np.sqrt(np.mean(np.sum((pos - pos.mean(axis=1, keepdims=True)) ** 2, axis=-1), axis=1))
+    np.testing.assert_allclose(ps, ref)
+    # identical samples have no spread
+    same = np.repeat(quat[:, :1], 5, axis=1)
+    _ps, rs0 = spread(np.repeat(pos[:, :1], 5, axis=1), same)
+    np.testing.assert_allclose(rs0, 0.0, atol=1e-6)
+    with pytest.raises(ValidationError, match="n_samples: must be a positive integer"):
+        sampled_rollouts(m, fp, fq, op, oq, 0)
+    with pytest.raises(ValidationError, match="no conditional density"):
+        sampled_rollouts(make_predictor("attached").fit(eps), fp, fq, op, oq, 2)
