@@ -138,7 +138,7 @@ def main() -> int:
     if args.naive:
         naive = make_predictor("KDEF-GA", param="quat", bandwidth_scales=model.learned_scales(),
                                engine="numpy").fit(train)
-        for f in naive.factors_:
+        for f in naive.factors_:  # type: ignore[attr-defined]
             _naive(f)
         tn1, _ = _time(lambda: naive.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), 1)
         ns = min(args.naive_steps, args.steps)

@@ -8,9 +8,13 @@ the launcher, then measures from this process:
   and for a KDEF-GA model trained on 8 simulated pushes;
 - the named baseline: a std_srvs/Trigger round trip to the arm driver (``/pushpredict/stop``)
   in the same run, and the ratio of the PredictPush transport overhead to it;
+- PredictPushes (64 candidates fanned about the default push, 150 steps) with the compiled
+  KDEF-GA model, without and with 8 sampled rollouts per candidate, against 64 PredictPush calls
+  one after the other (estimated from the single-call median of the same run); PredictPush with
+  the numpy reference engine against the compiled one (same fitted model);
 - the JointState publish rate, idle and during a push, against the configured 30 Hz.
 
-    .venv/bin/python bench/bench_ros.py
+    .venv/bin/python bench/bench_ros.py [--single 20] [--many 3]
 """
 
 from __future__ import annotations
@@ -36,6 +40,13 @@ def pct(values: list[float], q: float) -> float:
 
 
 def main() -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--single", type=int, default=20, help="PredictPush calls per KDEF-GA engine")
+    ap.add_argument("--many", type=int, default=3, help="PredictPushes calls without samples")
+    args = ap.parse_args()
+    n_single, n_many = args.single, args.many
     import rclpy
     from rclpy.context import Context
     from sensor_msgs.msg import JointState
@@ -51,7 +62,10 @@ def main() -> int:
     domain = ensure_local_discovery(per_run_domain_id())
     tmp = Path(tempfile.mkdtemp(prefix="bench_ros_"))
     eps = simulate_pushes("box", "forward", 8, seed=1, arm=True, ground_truth=True)
-    save_generation(tmp / "models", 0, {"KDEF-GA": make_predictor("KDEF-GA").fit(eps)})
+    kdef = make_predictor("KDEF-GA").fit(eps)
+    save_generation(tmp / "models", 0, {"KDEF-GA": kdef})
+    kdef.engine = "numpy"  # type: ignore[attr-defined]  # the reference engine, same fitted model
+    save_generation(tmp / "models", 1, {"KDEF-GA": kdef})
     cfg = {
         "nodes": [
             {
@@ -101,7 +115,8 @@ def main() -> int:
         rows = []
         for label, model, n in (
             ("attached baseline", "attached", 100),
-            ("KDEF-GA (8 pushes)", "model_0000", 20),
+            ("KDEF-GA (8 pushes), numpy reference engine", "model_0001", n_single),
+            ("KDEF-GA (8 pushes), compiled engine", "model_0000", n_single),
         ):
             if model.startswith("model_"):
                 assert client.load_model(model).success
@@ -117,6 +132,20 @@ def main() -> int:
                 comp.append(r.compute_time)
                 assert r.success and len(r.predicted_path.poses) == 151, r.message
             rows.append((label, n, rtt, comp))
+        # PredictPushes with the compiled KDEF-GA model (loaded last above)
+        from pushpredict.commands.ros import fan_of_pushes
+
+        fan = fan_of_pushes(push, pos, 64)
+        many = []
+        for k, n in ((0, n_many), (8, 1)):
+            rtt, comp = [], []
+            for _ in range(n):
+                t = time.perf_counter()
+                r = client.predict_many(pushes=fan, initial_pose=(pos, quat), samples=k, timeout=600)
+                rtt.append(time.perf_counter() - t)
+                comp.append(r.compute_time)
+                assert r.success and len(r.predicted_paths) == 64, r.message
+            many.append((k, n, rtt, comp))
         stamps: list[float] = []
         client.node.create_subscription(
             JointState, C.JOINT_STATES, lambda m: stamps.append(time.monotonic()), C.STATE_QOS
@@ -154,6 +183,20 @@ def main() -> int:
             f"transport+conversion median {1e3 * statistics.median(overhead):.1f} ms "
             f"= {statistics.median(overhead) / t_med:.1f}x the Trigger round trip (n={n})"
         )
+    single = statistics.median(rows[2][2])
+    for k, n, rtt, comp in many:
+        print(
+            f"PredictPushes 64 candidates x 150 steps, {k} sampled rollouts each, KDEF-GA compiled: round trip "
+            f"median {statistics.median(rtt):.2f} s, compute median {statistics.median(comp):.2f} s (n={n}); "
+            f"64 PredictPush calls one after the other would take {64 * single:.1f} s "
+            f"(ratio {64 * single / statistics.median(rtt):.1f}x)"
+        )
+    print(
+        f"ratio numpy/compiled engine, PredictPush KDEF-GA round trip: "
+        f"{statistics.median(rows[1][2]) / single:.2f}x"
+    )
+    print("targets (issue 16): PredictPush KDEF-GA <= 150 ms; PredictPushes 64 candidates <= 3 s, with 8 samples "
+          "each <= 10 s")
     print(
         f"JointState rate: idle {idle_hz:.1f} Hz, during a push {moving_hz:.1f} Hz "
         f"(configured 30 Hz: ratio {idle_hz / 30:.2f} / {moving_hz / 30:.2f})"

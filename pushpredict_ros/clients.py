@@ -18,7 +18,7 @@ from geometry_msgs.msg import Point, PoseStamped
 from numpy.typing import ArrayLike
 from pushpredict_interfaces.action import ExecutePush
 from pushpredict_interfaces.msg import PushEpisode
-from pushpredict_interfaces.srv import ListModels, LoadModel, PredictPush, Retrain
+from pushpredict_interfaces.srv import ListModels, LoadModel, PredictPush, PredictPushes, Retrain
 from rclpy.action import ActionClient
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -89,6 +89,41 @@ def prediction_json(resp: PredictPush.Response) -> dict[str, Any]:
     }
 
 
+def predictions_json(resp: PredictPushes.Response) -> dict[str, Any]:
+    """JSON-ready view of a PredictPushes response: per candidate its final pose, final spread,
+    minimum confidence and goal error, plus the per-step arrays."""
+    n, steps = len(resp.predicted_paths), int(resp.steps)
+
+    def per(a: Any) -> list[list[float]]:
+        v = np.asarray(a, dtype=float)
+        return v.reshape(n, steps).tolist() if v.size == n * steps and n else []
+
+    conf, pstd, rstd = per(resp.confidence), per(resp.position_std), per(resp.rotation_std)
+    cands = []
+    for i in range(n):
+        p, q = pose_arrays(resp.final_poses[i])
+        c: dict[str, Any] = {
+            "final_position": p.tolist(),
+            "final_orientation": q.tolist(),
+            "min_confidence": float(min(conf[i])) if conf else None,
+            "final_position_std": pstd[i][-1] if pstd else None,
+            "final_rotation_std": rstd[i][-1] if rstd else None,
+            "goal_error": float(resp.goal_error[i]) if len(resp.goal_error) == n else None,
+        }
+        cands.append(c)
+    return {
+        "success": bool(resp.success),
+        "message": resp.message,
+        "compute_time": float(resp.compute_time),
+        "candidates": cands,
+        "steps": max(0, steps - 1),
+        "best": int(resp.best),
+        "position_std": pstd,
+        "rotation_std": rstd,
+        "confidence": conf,
+    }
+
+
 class SuiteClient:
     """Calls into a running node suite (same ROS domain, local discovery).
 
@@ -105,6 +140,9 @@ class SuiteClient:
         self.push_client = ActionClient(self.node, ExecutePush, C.EXECUTE_PUSH)
         q = C.SERVICE_QOS  # deep queues: concurrent calls from several threads all get answers
         self.predict_client = self.node.create_client(PredictPush, C.PREDICT_PUSH, qos_profile=q)
+        self.predict_many_client = self.node.create_client(
+            PredictPushes, C.PREDICT_PUSHES, qos_profile=q
+        )
         self.reset_client = self.node.create_client(Trigger, C.RESET_OBJECT, qos_profile=q)
         self.stop_client = self.node.create_client(Trigger, C.STOP, qos_profile=q)
         self.load_client = self.node.create_client(LoadModel, C.LOAD_MODEL, qos_profile=q)
@@ -183,6 +221,7 @@ class SuiteClient:
         """Wait until the named endpoints (predict, push, reset, load, list, retrain) exist."""
         clients: dict[str, Any] = {
             "predict": self.predict_client,
+            "predict_many": self.predict_many_client,
             "reset": self.reset_client,
             "load": self.load_client,
             "list": self.list_client,
@@ -257,6 +296,37 @@ class SuiteClient:
             t, p, q = finger_path
             req.finger_path = path_msg(p, q, t)
         return self._call(self.predict_client, req, timeout, "predict", attempts)
+
+    def predict_many(
+        self,
+        *,
+        pushes: Sequence[StraightPush] = (),
+        finger_paths: Sequence[tuple[Any, Any, Any]] = (),
+        initial_pose: tuple[ArrayLike, ArrayLike] | None = None,
+        samples: int = 0,
+        goal: ArrayLike | None = None,
+        object_id: str = "",
+        candidate_object_ids: Sequence[str] = (),
+        horizon: int = 0,
+        model_name: str = "",
+        timeout: float = 60.0,
+    ) -> PredictPushes.Response:
+        """Ask the predictor about several candidate pushes at once (PredictPushes); ``goal`` is a
+        position (table frame) to rank them by."""
+        req = PredictPushes.Request(
+            object_id=object_id,
+            model_name=model_name,
+            horizon=int(horizon),
+            samples=int(samples),
+            candidate_object_ids=list(candidate_object_ids),
+        )
+        if initial_pose is not None:
+            req.initial_object_pose = pose_stamped(initial_pose[0], initial_pose[1], time.time())
+        req.pushes = [push_parameters(p.start, p.end, p.duration) for p in pushes]
+        req.finger_paths = [path_msg(p, q, t) for t, p, q in finger_paths]
+        if goal is not None:
+            req.goal = pose_stamped(goal, (0.0, 0.0, 0.0, 1.0), time.time())
+        return self._call(self.predict_many_client, req, timeout, "predict_many")
 
     def push(
         self,

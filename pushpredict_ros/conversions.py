@@ -289,3 +289,42 @@ def outline_markers(
         m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in world[j]]
         out.markers.append(m)
     return out
+
+
+def candidate_markers(
+    pos: ArrayLike,
+    goal_error: ArrayLike | None,
+    *,
+    stamp: Time,
+    frame_id: str = TABLE_FRAME,
+    ns: str = "candidates",
+) -> MarkerArray:
+    """Predicted object paths of candidate pushes ``(N, T+1, 3)`` as LINE_STRIP markers (ids ``0..N-1``
+    after a DELETEALL), coloured by ``goal_error`` ``(N,)`` from green (smallest) to red (largest);
+    without errors all blue."""
+    pa = np.asarray(pos, dtype=float)
+    out = MarkerArray()
+    out.markers.append(
+        Marker(header=Header(stamp=stamp, frame_id=frame_id), ns=ns, action=Marker.DELETEALL)
+    )
+    if goal_error is not None:
+        e = np.asarray(goal_error, dtype=float)
+        span = float(e.max() - e.min())
+        t = (e - e.min()) / span if span > 0 else np.zeros_like(e)
+    for i in range(pa.shape[0]):
+        m = Marker(
+            header=Header(stamp=stamp, frame_id=frame_id),
+            ns=ns,
+            id=i,
+            type=Marker.LINE_STRIP,
+            action=Marker.ADD,
+        )
+        m.pose.orientation.w = 1.0
+        m.scale.x = 0.003
+        if goal_error is None:
+            m.color = ColorRGBA(r=0.1, g=0.6, b=1.0, a=0.8)
+        else:
+            m.color = ColorRGBA(r=float(t[i]), g=float(1.0 - t[i]), b=0.0, a=0.9)
+        m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in pa[i]]
+        out.markers.append(m)
+    return out

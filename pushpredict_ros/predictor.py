@@ -21,6 +21,15 @@ used, and the message says so) when its ``header.frame_id`` is empty and the pos
 default one (what a default-built request holds: position 0, quaternion w = 1), or when its
 quaternion is all zero. A given pose must name the frame ``table``.
 
+``/pushpredict/predict_pushes`` (PredictPushes) predicts N candidate pushes (finger paths or push
+parameters) from one initial pose in one batched rollout, with the per-step spread of ``samples``
+sampled rollouts per candidate (KDEF/KDE predictors; others answer without a spread and say so)
+and, given a goal, each candidate's final distance to it; ``/pushpredict/candidate_markers``
+(MarkerArray) shows the candidates' predicted paths coloured from green (nearest the goal) to red.
+N is at most ``max_candidates`` (64) and the samples at most ``max_samples`` (16); N = 0, NaN,
+candidates of different objects and the single-push refusals above (per candidate) are refused
+with the reason.
+
 ``/pushpredict/load_model`` (LoadModel) loads a model by its *name* in ``model_dir`` (a
 generation folder ``model_NNNN`` or a ``.npz`` file there; paths are refused), within the
 model file limits of :mod:`pushpredict_core.modelfile`; ``/pushpredict/list_models``
@@ -43,7 +52,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from pushpredict_interfaces.msg import Prediction
-from pushpredict_interfaces.srv import ListModels, LoadModel, PredictPush
+from pushpredict_interfaces.srv import ListModels, LoadModel, PredictPush, PredictPushes
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import Header, String
@@ -53,16 +62,19 @@ from pushpredict_core.episode import interpolate_poses
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.predictors import make_predictor
 from pushpredict_core.predictors.base import Predictor, get_predictor_class
+from pushpredict_core.rollout import sampled_rollouts, spread
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
 from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
     RECORD_HZ,
+    candidate_markers,
     outline_markers,
     path_arrays,
     path_msg,
     planned_finger_path,
     pose_arrays,
+    pose_msg,
     push_from_parameters,
     sec_to_stamp,
     stamp_to_sec,
@@ -101,6 +113,22 @@ class Query:
     object_id: str
     #: The initial pose is the object pose seen last (the request gave none).
     seen: bool = False
+
+
+@dataclass(frozen=True)
+class BatchQuery:
+    """A validated PredictPushes request: finger poses ``(N, T+1, 3/4)`` of the candidates, the
+    initial object pose, stamp, object, sampled rollouts per candidate and the goal position."""
+
+    finger_pos: np.ndarray
+    finger_quat: np.ndarray
+    object_pos: np.ndarray
+    object_quat: np.ndarray
+    t0: float
+    object_id: str
+    seen: bool
+    samples: int
+    goal: np.ndarray | None
 
 
 def _kind(model: str) -> str:
@@ -144,6 +172,8 @@ class PredictorNode(Node):
         d("still_time", 1.0, "s the finger rests at both ends of a push given by parameters")
         d("seed", 0, "seed of the predictors' sampling")
         d("marker_every", 15, "steps between drawn object outlines")
+        d("max_candidates", 64, "most candidate pushes of one PredictPushes request")
+        d("max_samples", 16, "most sampled rollouts per candidate of a PredictPushes request")
         d(
             "object_pose_topic",
             C.OBJECT_POSE,
@@ -166,6 +196,12 @@ class PredictorNode(Node):
         self.workspace_radius = float(g("workspace_radius").value)
         self.max_push_duration = float(g("max_push_duration").value)
         self.max_path_poses = int(g("max_path_poses").value)
+        self.max_candidates = int(g("max_candidates").value)
+        self.max_samples = int(g("max_samples").value)
+        if not 1 <= self.max_candidates <= 4096 or not 0 <= self.max_samples <= 256:
+            raise ValidationError(
+                "parameters max_candidates and max_samples: must be in [1, 4096] and [0, 256]"
+            )
         if self.max_horizon < 1 or not 0 < self.rate <= 1000:
             raise ValidationError("parameters max_horizon and rate: must be positive (rate <= 1000 Hz)")
         if not 0 < self.workspace_radius <= 100 or not 0 < self.max_push_duration <= 86400:
@@ -184,6 +220,7 @@ class PredictorNode(Node):
         group = ReentrantCallbackGroup()
         for srv, name, cb in (
             (PredictPush, C.PREDICT_PUSH, self._on_predict),
+            (PredictPushes, C.PREDICT_PUSHES, self._on_predict_many),
             (LoadModel, C.LOAD_MODEL, self._on_load),
             (ListModels, C.LIST_MODELS, self._on_list),
         ):
@@ -203,6 +240,9 @@ class PredictorNode(Node):
         self.pub_pred = self.create_publisher(Prediction, C.PREDICTION, C.PREDICTION_QOS)
         self.pub_markers = self.create_publisher(
             MarkerArray, C.PREDICTION_MARKERS, C.PREDICTION_QOS
+        )
+        self.pub_candidates = self.create_publisher(
+            MarkerArray, C.CANDIDATE_MARKERS, C.PREDICTION_QOS
         )
         start = str(g("model").value) or latest_generation(self.model_dir)
         if start:
@@ -434,20 +474,94 @@ class PredictorNode(Node):
         if req.finger_path.poses:
             fp, fq = self._finger_from_path(req.finger_path, req.horizon)
         elif req.push.length != 0 or req.push.duration != 0:
-            push = push_from_parameters(req.push, still=self.still)
-            if push.duration > self.max_push_duration:
-                raise ValidationError(
-                    f"push.duration: {push.duration:.4g} s is above max_push_duration "
-                    f"{self.max_push_duration:g} s"
-                )
-            self._check_position(push.start, "push.start")
-            self._check_position(push.end, "push: end point (start + length * direction)")
-            h = req.horizon or self._steps(push.total, "push (1 + duration + 1 s)")
-            fp = planned_finger_path(push, h, self.rate)
-            fq = np.tile(IDENTITY, (h + 1, 1))
+            fp, fq = self._finger_from_push(req.push, req.horizon)
         else:
             raise ValidationError("finger_path: empty trajectory and no push parameters given")
         return Query(fp, fq, op, oq, t0, object_id, seen)
+
+    def _finger_from_push(self, msg: Any, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        push = push_from_parameters(msg, still=self.still)
+        if push.duration > self.max_push_duration:
+            raise ValidationError(
+                f"push.duration: {push.duration:.4g} s is above max_push_duration "
+                f"{self.max_push_duration:g} s"
+            )
+        self._check_position(push.start, "push.start")
+        self._check_position(push.end, "push: end point (start + length * direction)")
+        h = horizon or self._steps(push.total, "push (1 + duration + 1 s)")
+        fp = planned_finger_path(push, h, self.rate)
+        return fp, np.tile(IDENTITY, (h + 1, 1))
+
+    def parse_many(self, req: PredictPushes.Request) -> BatchQuery:
+        """Validate a PredictPushes request; raises ValidationError with the reason."""
+        paths, pushes = list(req.finger_paths), list(req.pushes)
+        if paths and pushes:
+            raise ValidationError("candidates: give finger_paths or pushes, not both")
+        n = len(paths) or len(pushes)
+        if n == 0:
+            raise ValidationError("candidates: none given (N = 0); give finger_paths or pushes")
+        if n > self.max_candidates:
+            raise ValidationError(
+                f"candidates: {n} given, above max_candidates {self.max_candidates}"
+            )
+        if not 0 <= req.samples <= self.max_samples:
+            raise ValidationError(
+                f"samples: must be in [0, max_samples {self.max_samples}], got {req.samples}"
+            )
+        if req.horizon < 0 or req.horizon > self.max_horizon:
+            raise ValidationError(
+                f"horizon: must be in [0, max_horizon {self.max_horizon}] (0 = the longest "
+                f"candidate), got {req.horizon}"
+            )
+        if len(req.object_id) > 200 or len(req.model_name) > 255:
+            raise ValidationError("object_id / model_name: too long")
+        object_id = req.object_id or self.object_id
+        ids = list(req.candidate_object_ids)
+        if ids:
+            if len(ids) != n:
+                raise ValidationError(
+                    f"candidate_object_ids: {len(ids)} given for {n} candidates"
+                )
+            names = sorted({i[:100] for i in ids})
+            if len(names) > 1 or (req.object_id and names[0] != req.object_id):
+                raise ValidationError(
+                    f"candidate_object_ids: mixed objects {names[:5]}"
+                    + (f" (object_id '{req.object_id[:100]}')" if req.object_id else "")
+                    + "; one call predicts pushes of one object"
+                )
+            object_id = req.object_id or ids[0]
+        self._shape(object_id)
+        op, oq, t0, seen = self._initial_pose(req.initial_object_pose)
+        goal = self._goal(req.goal)
+
+        def one(i: int, h: int) -> tuple[np.ndarray, np.ndarray]:
+            try:
+                if paths:
+                    return self._finger_from_path(paths[i], h)
+                return self._finger_from_push(pushes[i], h)
+            except ValidationError as exc:
+                raise ValidationError(f"candidate {i}: {exc}") from exc
+
+        first = [one(i, req.horizon) for i in range(n)]
+        h = req.horizon or max(f[0].shape[0] - 1 for f in first)
+        fingers = first if req.horizon else [one(i, h) for i in range(n)]
+        fp = np.stack([f[0] for f in fingers])
+        fq = np.stack([f[1] for f in fingers])
+        return BatchQuery(fp, fq, op, oq, t0, object_id, seen, int(req.samples), goal)
+
+    def _goal(self, goal: PoseStamped) -> np.ndarray | None:
+        if goal.header.frame_id == "":
+            return None
+        if goal.header.frame_id != C.TABLE_FRAME:
+            raise ValidationError(
+                f"goal: unknown frame '{goal.header.frame_id[:100]}' (expected 'table'; "
+                "empty: no goal)"
+            )
+        p, q = pose_arrays(goal.pose)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
+            raise ValidationError("goal: contains NaN or inf")
+        self._check_position(p, "goal")
+        return p
 
     def _steps(self, duration: float, what: str) -> int:
         """Steps covering ``duration`` s at ``rate`` (at least 1), within ``max_horizon``."""
@@ -534,6 +648,73 @@ class PredictorNode(Node):
             self._publish(resp, model, q, pos, quat, what)
         except Exception as exc:  # the answer stands even if publishing fails
             self.get_logger().error(f"publishing the prediction: {type(exc).__name__}: {exc}")
+        return resp
+
+    def _on_predict_many(
+        self, req: PredictPushes.Request, resp: PredictPushes.Response
+    ) -> PredictPushes.Response:
+        t_start = time.perf_counter()
+        resp.best = -1
+        note = ""
+        try:
+            q = self.parse_many(req)
+            model, what = self._choose(req.model_name, q.object_id)
+            n = q.finger_pos.shape[0]
+            op = np.tile(q.object_pos, (n, 1))
+            oq = np.tile(q.object_quat, (n, 1))
+            pos, quat, conf = model.rollout(
+                q.finger_pos, q.finger_quat, op, oq, rng=np.random.default_rng(self.seed)
+            )
+            pstd = rstd = None
+            if q.samples > 0:
+                if hasattr(model, "sample_step"):
+                    sp, sq, _sc = sampled_rollouts(
+                        model, q.finger_pos, q.finger_quat, op, oq, q.samples,
+                        rng=np.random.default_rng(self.seed + 1),
+                    )
+                    pstd, rstd = spread(sp, sq)
+                else:
+                    note = f"; {model.name} has no conditional density: no spread"
+        except PushPredictError as exc:
+            resp.success, resp.message = False, str(exc)
+            resp.compute_time = time.perf_counter() - t_start
+            return resp
+        except Exception as exc:  # a request never stops the node
+            self.get_logger().error(f"predict_pushes: {type(exc).__name__}: {exc}")
+            resp.success = False
+            resp.message = f"internal error: {type(exc).__name__}: {str(exc)[:200]}"
+            resp.compute_time = time.perf_counter() - t_start
+            return resp
+        steps = pos.shape[1]
+        stamps = q.t0 + np.arange(steps) / self.rate
+        resp.predicted_paths = [path_msg(pos[i], quat[i], stamps) for i in range(n)]
+        resp.steps = int(steps)
+        resp.confidence = conf.ravel().tolist()
+        if pstd is not None and rstd is not None:
+            resp.position_std = pstd.ravel().tolist()
+            resp.rotation_std = rstd.ravel().tolist()
+        resp.final_poses = [pose_msg(pos[i, -1], quat[i, -1]) for i in range(n)]
+        err = None
+        if q.goal is not None:
+            err = np.linalg.norm(pos[:, -1] - q.goal, axis=1)
+            resp.goal_error = err.tolist()
+            resp.best = int(np.argmin(err))
+        resp.success = True
+        resp.compute_time = time.perf_counter() - t_start
+        resp.message = (
+            f"{what}: {n} candidate(s), {steps - 1} steps, {q.samples} sampled rollout(s) each"
+            + note
+            + ("; initial pose: the object pose seen last" if q.seen else "")
+            + (f"; best candidate {resp.best} ({err[resp.best]:.3f} m from the goal)"
+               if err is not None else "")
+        )
+        self.served += 1
+        try:
+            self.pub_candidates.publish(
+                candidate_markers(pos, err, stamp=sec_to_stamp(q.t0))
+            )
+        except Exception as exc:  # the answer stands even if publishing fails
+            self.get_logger().error(f"publishing the candidates: {type(exc).__name__}: {exc}")
         return resp
 
     def _publish(

@@ -13,6 +13,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
+
 from pushpredict_core.errors import ValidationError
 
 
@@ -73,6 +75,26 @@ def register(sub: Any) -> None:
     )
     common(pred)
     pred.set_defaults(func=run_predict)
+
+    many = csub.add_parser(
+        "predict-many",
+        help="predict several candidate pushes at once (PredictPushes), with their spread",
+        description="A fan of --pushes straight pushes through the object the rig reports "
+        "(directions within +-30 deg of the default push), predicted in one call.",
+    )
+    many.add_argument("--pushes", type=int, default=8, help="number of candidates (default 8)")
+    many.add_argument(
+        "--samples", type=int, default=0, help="sampled rollouts per candidate (default 0)"
+    )
+    many.add_argument(
+        "--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), help="goal position (table, m)"
+    )
+    many.add_argument("--duration", type=float, default=8.0, help="motion duration, s (default 8)")
+    many.add_argument("--object", default="", help="object id (default: the rig's / predictor's)")
+    many.add_argument("--horizon", type=int, default=0, help="steps to predict (0: whole push)")
+    many.add_argument("--model", default="", help="model or predictor name (default: active)")
+    common(many)
+    many.set_defaults(func=run_predict_many)
 
     push = csub.add_parser("push", help="execute a straight push through the ExecutePush action")
     push_args(push)
@@ -208,6 +230,65 @@ def run_predict(args: argparse.Namespace) -> int:
                 f"object from {[round(v, 4) for v in first['position']]} "
                 f"to {[round(v, 4) for v in last['position']]} in {out['steps']} steps"
             )
+    return 0 if out["success"] else 1
+
+
+def fan_of_pushes(push: Any, centre: Any, n: int, spread_deg: float = 30.0) -> list[Any]:
+    """``n`` straight pushes like ``push`` with their directions turned about ``centre`` (vertical
+    axis) evenly within +-``spread_deg`` (one push: ``push`` itself)."""
+    from pushpredict_ros.conversions import StraightPush
+
+    angles = np.radians(np.linspace(-spread_deg, spread_deg, n)) if n > 1 else np.zeros(1)
+    c = np.asarray(centre, dtype=float)
+    out = []
+    for a in angles:
+        rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        s = c + rot @ (push.start - c)
+        s[2] = push.start[2]
+        e = s + rot @ (push.end - push.start)
+        out.append(StraightPush(s, e, push.duration, push.still))
+    return out
+
+
+def run_predict_many(args: argparse.Namespace) -> int:
+    from pushpredict_ros.clients import predictions_json
+
+    if args.pushes < 1:
+        raise ValidationError(f"--pushes: must be >= 1, got {args.pushes}")
+    if args.samples < 0 or args.horizon < 0:
+        raise ValidationError("--samples and --horizon: must be >= 0")
+    if not args.duration > 0:
+        raise ValidationError(f"--duration: must be > 0 s, got {args.duration}")
+    goal = _point(args.goal, "--goal")
+    args.start = args.end = None
+    with _client(args) as client:
+        client.wait_for(services=("predict_many",), timeout=args.timeout)
+        push, initial = _push_from_args(args, client)
+        pushes = fan_of_pushes(push, initial[0], args.pushes)
+        resp = client.predict_many(
+            pushes=pushes,
+            initial_pose=initial,
+            samples=args.samples,
+            goal=goal,
+            object_id=args.object,
+            horizon=args.horizon,
+            model_name=args.model,
+            timeout=args.timeout,
+        )
+    out = predictions_json(resp)
+    out["pushes"] = [{"start": p.start.tolist(), "end": p.end.tolist(), "duration": p.duration}
+                     for p in pushes]
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"{'ok' if out['success'] else 'refused'}: {out['message']} "
+            f"(compute {out['compute_time']:.2f} s)"
+        )
+        for i, c in enumerate(out["candidates"]):
+            extra = "" if c["final_position_std"] is None else f" +- {c['final_position_std']:.3f} m"
+            goal_s = "" if c["goal_error"] is None else f", {c['goal_error']:.3f} m from the goal"
+            print(f"  {i}: final {[round(v, 3) for v in c['final_position']]}{extra}{goal_s}")
     return 0 if out["success"] else 1
 
 

@@ -4,6 +4,7 @@ reference, every bad-request case, model loading and swapping under concurrent r
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections.abc import Iterator
@@ -335,3 +336,98 @@ def test_load_list_and_swap_models_under_concurrent_requests(served: Any) -> Non
     # a model of another object: the baseline answers for this one
     resp = client.predict(push=PUSH, initial_pose=(OBJ_P, OBJ_Q), object_id="cylinder")
     assert resp.success and "baseline 'attached'" in resp.message
+
+
+# -- PredictPushes ---------------------------------------------------------------------------
+FAN = [PUSH, MISS,
+       StraightPush(np.array([0.28, 0.02, 0.075]), np.array([0.48, 0.02, 0.075]), 8.0, STILL_S),
+       StraightPush(np.array([0.28, -0.03, 0.075]), np.array([0.43, -0.03, 0.075]), 4.0, STILL_S)]
+
+
+def test_predict_pushes_equals_single_predictions_and_ranks_by_goal(served: Any) -> None:
+    _, client, _ = served
+    got: list[MarkerArray] = []
+    client.node.create_subscription(MarkerArray, C.CANDIDATE_MARKERS, got.append, C.EPISODE_QOS)
+    client.wait_for(services=("predict_many",), timeout=20.0)
+    time.sleep(0.3)
+    goal = np.array([0.6, 0.0, 0.075])
+    resp = client.predict_many(pushes=FAN, initial_pose=(OBJ_P, OBJ_Q), samples=2, goal=goal)
+    assert resp.success, resp.message
+    assert "has no conditional density: no spread" in resp.message  # the attached baseline
+    assert resp.steps == 151 and len(resp.predicted_paths) == 4  # the longest push: 150 steps
+    assert len(resp.confidence) == 4 * 151 and len(resp.position_std) == 0
+    finals = []
+    for i, push in enumerate(FAN):
+        single = client.predict(push=push, initial_pose=(OBJ_P, OBJ_Q), horizon=150)
+        p = np.array([[q.pose.position.x, q.pose.position.y, q.pose.position.z]
+                      for q in resp.predicted_paths[i].poses])
+        np.testing.assert_allclose(p, _poses(single)[0], atol=1e-12)
+        finals.append(p[-1])
+        f = resp.final_poses[i].position
+        np.testing.assert_allclose([f.x, f.y, f.z], p[-1], atol=1e-12)
+    err = np.linalg.norm(np.array(finals) - goal, axis=1)
+    np.testing.assert_allclose(resp.goal_error, err, atol=1e-12)
+    assert resp.best == int(np.argmin(err)) == 0
+    deadline = time.monotonic() + 10
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.05)
+    markers = got[-1].markers
+    assert markers[0].action == Marker.DELETEALL and len(markers) == 5
+    assert all(m.type == Marker.LINE_STRIP and len(m.points) == 151 for m in markers[1:])
+    best, worst = markers[1 + resp.best].color, markers[1 + int(np.argmax(err))].color
+    assert (best.g, best.r) == (1.0, 0.0) and (worst.r, worst.g) == (1.0, 0.0)
+
+
+def test_predict_pushes_spread_of_sampled_rollouts(served: Any) -> None:
+    _node, client, models = served
+    eps = [_episode(dx) for dx in (0.001, 0.002, 0.003, 0.0015)]
+    kdef = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb", generations=3,
+                          population=8, m_max=20).fit(eps)
+    g = save_generation(models, 0, {"KDEF-GA": kdef})
+    assert client.load_model(g.name).success
+    resp = client.predict_many(pushes=FAN[:2], initial_pose=(OBJ_P, OBJ_Q), samples=3, horizon=12)
+    assert resp.success, resp.message
+    assert resp.steps == 13 and resp.best == -1 and len(resp.goal_error) == 0
+    ps = np.array(resp.position_std).reshape(2, 13)
+    rs = np.array(resp.rotation_std).reshape(2, 13)
+    assert np.all(ps[:, 0] == 0) and np.all(ps >= 0) and np.all(np.isfinite(rs))
+    assert len(resp.confidence) == 26
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        (lambda r: r.pushes.clear(), "none given \\(N = 0\\)"),
+        (lambda r: r.pushes.extend(r.pushes * 40), "above max_candidates 64"),
+        (lambda r: setattr(r, "samples", 17), "samples: must be in \\[0, max_samples 16\\]"),
+        (lambda r: setattr(r, "samples", -1), "samples: must be in"),
+        (lambda r: setattr(r.pushes[1], "length", math.nan), "candidate 1: push: .*NaN"),
+        (lambda r: r.finger_paths.append(path_msg(planned_finger_path(PUSH, 5), np.tile(OBJ_Q, (6, 1)),
+                                                    np.arange(6) / 15.0)), "not both"),
+        (lambda r: setattr(r, "candidate_object_ids", ["box", "cylinder"]), "mixed objects"),
+        (lambda r: setattr(r, "candidate_object_ids", ["box"]), "1 given for 2 candidates"),
+        (lambda r: setattr(r.goal.pose.position, "x", math.nan), "goal: contains NaN"),
+        (lambda r: setattr(r.goal.header, "frame_id", "world"), "goal: unknown frame 'world'"),
+        (lambda r: setattr(r, "horizon", 5000), "horizon: must be in \\[0, max_horizon 2000\\]"),
+    ],
+)
+def test_predict_pushes_refuses_bad_requests(served: Any, change: Any, reason: str) -> None:
+    from pushpredict_interfaces.srv import PredictPushes
+
+    _, client, _ = served
+    client.wait_for(services=("predict_many",), timeout=20.0)
+
+    def request() -> Any:
+        req = PredictPushes.Request(object_id="box")
+        req.initial_object_pose = pose_stamped(OBJ_P, OBJ_Q, 0.0)
+        req.pushes = [push_parameters(p.start, p.end, p.duration) for p in FAN[:2]]
+        req.goal = pose_stamped(OBJ_P, OBJ_Q, 0.0)
+        return req
+
+    bad = request()
+    change(bad)
+    resp = client._call(client.predict_many_client, bad, 20.0, "predict_many")
+    assert not resp.success
+    assert re.search(reason, resp.message), resp.message
+    ok = client._call(client.predict_many_client, request(), 20.0, "predict_many")
+    assert ok.success, ok.message  # the node keeps serving

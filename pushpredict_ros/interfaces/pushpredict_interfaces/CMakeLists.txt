@@ -54,6 +54,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PushEpisode.msg"
   "msg/Prediction.msg"
   "srv/PredictPush.srv"
+  "srv/PredictPushes.srv"
   "srv/ListModels.srv"
   "srv/LoadModel.srv"
   "srv/Retrain.srv"
