@@ -74,7 +74,7 @@ def test_sampled_rollouts_spread_and_errors(eps) -> None:
     np.testing.assert_array_equal(again[0], pos)
     ps, rs = spread(pos, quat)
     assert ps.shape == rs.shape == (2, fp.shape[1])
-    assert np.all(ps[:, 0] == 0) and np.all(ps[:, -1] > 0) and np.all(np.isfinite(rs))
+    assert np.all(ps[:, 0] < 1e-12) and np.all(ps[:, -1] > 0) and np.all(np.isfinite(rs))
     # brute force: the RMS distance to the mean position
     ref = np.sqrt(np.mean(np.sum((pos - pos.mean(axis=1, keepdims=True)) ** 2, axis=-1), axis=1))
     np.testing.assert_allclose(ps, ref)

@@ -257,6 +257,17 @@ def test_command_line_clients(suite: tuple[Suite, SuiteClient], ros_domain_id: i
     assert set(pred["poses"][0]) == {"t", "position", "orientation"}
     assert pred["push"]["duration"] == 8.0
     out = subprocess.run(
+        [*base, "predict-many", "--pushes", "3", "--samples", "2", "--goal", "0.6", "0", "0.07", "--json"],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    many = json.loads(out.stdout)
+    assert many["success"] and many["message"].startswith("model model_"), many["message"]
+    assert len(many["candidates"]) == len(many["pushes"]) == 3 and many["steps"] == 150
+    assert len(many["position_std"]) == 3 and len(many["position_std"][0]) == 151
+    errs = [c["goal_error"] for c in many["candidates"]]
+    assert many["best"] == errs.index(min(errs))
+    out = subprocess.run(
         [*base, "push", "--reset", "--json"], env=env, capture_output=True, text=True, timeout=60
     )
     assert out.returncode == 0, out.stderr

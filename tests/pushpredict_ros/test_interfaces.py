@@ -52,7 +52,7 @@ def test_installed_interface_files_match_source() -> None:
     share = prefix / "share" / "pushpredict_interfaces"
     sources = sorted(SOURCE.glob("msg/*.msg")) + sorted(SOURCE.glob("srv/*.srv"))
     sources += sorted(SOURCE.glob("action/*.action"))
-    assert len(sources) == 8
+    assert len(sources) == 9  # 3 msg, 5 srv (PredictPushes since issue 16), 1 action
     for src in sources:
         installed = share / src.parent.name / src.name
         assert installed.read_text() == src.read_text(), f"{installed} is stale; rebuild"

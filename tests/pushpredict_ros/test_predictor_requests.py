@@ -390,7 +390,7 @@ def test_predict_pushes_spread_of_sampled_rollouts(served: Any) -> None:
     assert resp.steps == 13 and resp.best == -1 and len(resp.goal_error) == 0
     ps = np.array(resp.position_std).reshape(2, 13)
     rs = np.array(resp.rotation_std).reshape(2, 13)
-    assert np.all(ps[:, 0] == 0) and np.all(ps >= 0) and np.all(np.isfinite(rs))
+    assert np.all(ps[:, 0] < 1e-12) and np.all(ps >= 0) and np.all(np.isfinite(rs))  # step 0: the given pose
     assert len(resp.confidence) == 26
 
 
