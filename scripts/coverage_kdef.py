@@ -1,6 +1,6 @@
 """Calibration of KDEF sampling (issue 16 part 3): how often the true final position lies in the predicted 90 % region.
 
-    .venv/bin/python scripts/coverage.py [--out out/coverage] [--train 200] [--test 40] [--samples 20]
+    .venv/bin/python scripts/coverage_kdef.py [--out out/coverage] [--train 200] [--test 40] [--samples 20]
                                          [--predictor KDEF-GA] [--jobs 1]
 
 Simulates (or reuses, cached in ``--out``) ``--train`` training and ``--test`` test box pushes of the
@@ -16,8 +16,9 @@ the exact final object position lies in the predicted 90 % region, two ways:
 
 Both regions are widened by ``--floor`` (default 1 mm) so that a prediction of "no motion" with no
 spread covers an object that did not move either (exact poses still jitter by a fraction of a
-millimetre).  Prints the coverage of each, the median region size and how the misses split into
-moving and barely moving pushes; writes ``<out>/coverage.json``.  Predictors without a conditional
+millimetre).  Prints the coverage of each, the median region size, how the misses split into
+moving and barely moving pushes, and how much wider the radial regions would have to be for 90 %;
+writes ``<out>/coverage-<predictor>-<bandwidths>.json``.  Predictors without a conditional
 density (LWPR, physics, static, attached) have no sampled rollouts and are refused.
 """
 
@@ -81,6 +82,7 @@ def main() -> int:
     ap.add_argument("--floor", type=float, default=1e-3, help="m added to every region (default 1 mm)")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rule-of-thumb", action="store_true", help="the paper's bandwidths instead of learned ones")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -88,6 +90,8 @@ def main() -> int:
     test = read_all([simulate(out, f"test-{args.test}", args.test, 99, args.jobs)])
     t0 = time.perf_counter()
     kw: dict[str, Any] = {"param": "quat"} if args.predictor.startswith("KDE") else {}
+    if args.rule_of_thumb:
+        kw["bandwidths"] = "rule-of-thumb"
     model = make_predictor(args.predictor, **kw).fit(train)
     fit_s = time.perf_counter() - t0
     if len({e.n_steps for e in test}) != 1:
@@ -103,7 +107,11 @@ def main() -> int:
     start = np.stack([truth_poses(e)[0][0] for e in test])
     cov = coverage(sp[:, :, -1, :2], truth[:, :2], args.floor)
     moved = np.linalg.norm(truth[:, :2] - start[:, :2], axis=1) > 0.03
+    # how much wider the radial regions would have to be to hold 90 % of the truths
+    need = float(np.quantile((cov["distance"] - args.floor) / np.maximum(cov["r90"] - args.floor, 1e-12), 0.9))
     res = {
+        "bandwidths": "rule-of-thumb" if args.rule_of_thumb else "learned",
+        "widen_radial_for_90": need,
         "predictor": args.predictor, "train": len(train), "test": len(test), "samples": args.samples,
         "floor_m": args.floor, "fit_s": fit_s, "sampling_s": sample_s,
         "coverage_gaussian": float(cov["gaussian"].mean()), "coverage_radial": float(cov["radial"].mean()),
@@ -114,7 +122,8 @@ def main() -> int:
         "coverage_radial_moving": float(cov["radial"][moved].mean()) if moved.any() else None,
         "coverage_radial_rest": float(cov["radial"][~moved].mean()) if (~moved).any() else None,
     }
-    (out / "coverage.json").write_text(json.dumps(res, indent=1))
+    tag = "rule-of-thumb" if args.rule_of_thumb else "learned"
+    (out / f"coverage-{args.predictor}-{tag}.json").write_text(json.dumps(res, indent=1))
     print(f"{args.predictor}: {len(test)} test pushes ({int(moved.sum())} move the box > 3 cm), "
           f"{args.samples} sampled rollouts each, 90 % region in the table plane (+{1000 * args.floor:g} mm)")
     print(f"  coverage gaussian ellipse {100 * res['coverage_gaussian']:.1f} %, "
@@ -124,6 +133,7 @@ def main() -> int:
     print(f"  median radial region radius {1000 * res['median_r90_m']:.1f} mm, median distance of the truth "
           f"to the samples' mean {1000 * res['median_final_error_m']:.1f} mm; fit {fit_s:.0f} s, "
           f"sampling {sample_s:.0f} s")
+    print(f"  bandwidths {tag}; the radial regions would have to be {need:.1f}x wider to hold 90 % of the truths")
     return 0
 
 
