@@ -224,6 +224,8 @@ def step_inputs(
     shape: Shape,
     env_frames: Pose,
     finger_radius: float = DEFAULT_FINGER_RADIUS,
+    *,
+    with_env: bool = True,
 ) -> StepInputs:
     """Inputs of steps ``t -> t+1`` from poses in the table frame.
 
@@ -234,6 +236,8 @@ def step_inputs(
     shape : object geometry (object frame).
     env_frames : ``B^{S_k}`` in the object frame, ``(K, .)`` (see :func:`env_frames_for`).
     finger_radius : radius of the finger-tip sphere (m).
+    with_env : compute the environment inputs ``env_rel``; ``False`` leaves them empty
+        (``(N, 0, .)``), for predictors without environment factors.
     """
     finger_motion = relative(finger, finger_next)
     object_in_finger = relative(finger, obj)
@@ -250,11 +254,14 @@ def step_inputs(
     agent_rel = relative(finger_local_in_object, contact_in_object)
     # Environment contacts.
     n, k = len(dist), env_frames.p.shape[0]
-    bs = compose(Pose(obj.p[:, None, :], obj.q[:, None, :]),
-                 Pose(np.broadcast_to(env_frames.p, (n, k, 3)), np.broadcast_to(env_frames.q, (n, k, 4))))
-    e_p = bs.p.copy()
-    e_p[..., 2] = 0.0
-    env_rel = relative(Pose(e_p, yaw_quat(yaw_of(bs.q))), bs)
+    if with_env:
+        bs = compose(Pose(obj.p[:, None, :], obj.q[:, None, :]),
+                     Pose(np.broadcast_to(env_frames.p, (n, k, 3)), np.broadcast_to(env_frames.q, (n, k, 4))))
+        e_p = bs.p.copy()
+        e_p[..., 2] = 0.0
+        env_rel = relative(Pose(e_p, yaw_quat(yaw_of(bs.q))), bs)
+    else:
+        env_rel = Pose(np.zeros((n, 0, 3)), np.zeros((n, 0, 4)))
     return StepInputs(finger_motion, object_in_finger, table_in_object, agent_motion, agent_rel,
                       contact_in_object, env_rel, dist - finger_radius)
 

@@ -365,7 +365,9 @@ class _KernelPredictor(Predictor):
 
     def _prepare(self, finger: Pose, finger_next: Pose, obj: Pose) -> tuple[list[Any], NDArray[np.bool_], FloatArray]:
         self._require_fit()
-        inputs = step_inputs(finger, finger_next, obj, self.shape_, self.env_frames_, self.finger_radius)
+        env = any(n.startswith("env") or n == "GAE" for n in self.factor_names_)
+        inputs = step_inputs(finger, finger_next, obj, self.shape_, self.env_frames_, self.finger_radius,
+                             with_env=env)
         q = self._query(inputs)
         active = np.stack([np.any(np.isfinite(lw), axis=1) for _, _, _, lw in q], axis=1)
         best = np.max(q[0][3], axis=1)

@@ -180,3 +180,25 @@ def test_samples_by_shape_uses_each_objects_geometry() -> None:
     assert len(both) == sum(e.n_steps for e in mixed)
     # the same finger paths reach the wide box earlier: its finger-object gaps are smaller
     assert groups[1][2].gap.mean() < groups[0][2].gap.mean()
+
+
+def test_step_inputs_without_env_equal_the_others_exactly() -> None:
+    """``with_env=False`` (predictors without environment factors) skips only ``env_rel``."""
+    from pushpredict_core.features import Pose, env_frames_for, step_inputs
+    from pushpredict_core.shapes import Box
+
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(7, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    finger, finger_next = Pose(rng.normal(size=(7, 3)), q), Pose(rng.normal(size=(7, 3)), q)
+    obj = Pose(rng.normal(size=(7, 3)), q[::-1].copy())
+    box = Box()
+    full = step_inputs(finger, finger_next, obj, box, env_frames_for(box))
+    lean = step_inputs(finger, finger_next, obj, box, env_frames_for(box), with_env=False)
+    assert lean.env_rel.p.shape == (7, 0, 3) and lean.env_rel.q.shape == (7, 0, 4)
+    assert full.env_rel.p.shape == (7, 4, 3)
+    for name in ("finger_motion", "object_in_finger", "table_in_object", "agent_motion", "agent_rel",
+                 "contact_in_object"):
+        a, b = getattr(full, name), getattr(lean, name)
+        assert np.array_equal(a.p, b.p) and np.array_equal(a.q, b.q), name
+    assert np.array_equal(full.gap, lean.gap)
