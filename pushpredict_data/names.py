@@ -12,6 +12,7 @@ from __future__ import annotations
 __all__ = [
     "CAMERA_IMAGE",
     "CAMERA_INFO",
+    "CANDIDATE_MARKERS",
     "EPISODES",
     "EPISODE_MARKER",
     "EXECUTE_PUSH",
@@ -27,6 +28,7 @@ __all__ = [
     "PREDICTION",
     "PREDICTION_MARKERS",
     "PREDICT_PUSH",
+    "PREDICT_PUSHES",
     "PUSH_EVENT",
     "PUSH_TO_GOAL",
     "RESET_OBJECT",
@@ -67,6 +69,9 @@ PUSH_TO_GOAL = "/pushpredict/push_to_goal"
 STOP = "/pushpredict/stop"
 RESET_OBJECT = "/pushpredict/reset_object"
 PREDICT_PUSH = "/pushpredict/predict_push"
+#: batch service PredictPushes (many candidate pushes) and its candidate markers topic
+PREDICT_PUSHES = "/pushpredict/predict_pushes"
+CANDIDATE_MARKERS = "/pushpredict/candidate_markers"
 LIST_MODELS = "/pushpredict/list_models"
 LOAD_MODEL = "/pushpredict/load_model"
 RETRAIN = "/pushpredict/retrain"
