@@ -33,7 +33,7 @@ class Carried:
 
     name = "carried"
 
-    def rollout(self, fp, fq, op, oq, *, rng=None):  # noqa: ANN001, ARG002 - predictor protocol
+    def rollout(self, fp, fq, op, oq, *, rng=None):
         n, t1, _ = fp.shape
         pos = np.repeat(op[:, None, :], t1, axis=1).copy()
         quat = np.repeat(oq[:, None, :], t1, axis=1).copy()
@@ -82,7 +82,7 @@ def test_push_to_goal_closes_the_loop_and_stops_at_the_goal() -> None:
         return state["p"].copy(), state["q"].copy()
 
     def execute(plan):
-        pos, quat, _ = model.rollout(plan.finger[None], np.zeros((1, plan.finger.shape[0], 4)) + [0, 0, 0, 1],
+        pos, quat, _ = model.rollout(plan.finger[None], np.tile([0.0, 0.0, 0.0, 1.0], (1, plan.finger.shape[0], 1)),
                                      state["p"][None], state["q"][None])
         executed.append(plan)
         state["p"], state["q"] = pos[0, -1], quat[0, -1]
