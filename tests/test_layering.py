@@ -46,6 +46,10 @@ THIRD_PARTY: dict[str, frozenset[str] | None] = {
     "pushpredict": None,
 }
 
+#: Single modules allowed one more distribution: the core's compiled kernels use numba (the guide
+#: names it for hot loops); nothing else in the core may import it.
+MODULE_EXTRA: dict[str, frozenset[str]] = {"pushpredict_core.compiled": frozenset({"numba"})}
+
 #: Imports each package must never make, whatever the layers say.
 FORBIDDEN: dict[str, frozenset[str]] = {
     "rig_sim": frozenset({"rclpy", "rosbags"}),
@@ -155,7 +159,7 @@ def violations(graph: Mapping[str, Iterable[Import]]) -> list[str]:
                 problems.append(f"{where} ({home} must not use {top})")
             elif top in ROS_PACKAGES and home not in ROS_ALLOWED:
                 problems.append(f"{where} (ROS is used only by {sorted(ROS_ALLOWED)})")
-            elif (allowed := THIRD_PARTY[home]) is not None and top not in allowed:
+            elif (allowed := THIRD_PARTY[home]) is not None and top not in allowed | MODULE_EXTRA.get(module, set()):
                 problems.append(f"{where} ({home} may import only the standard library and {sorted(allowed)})")
     return problems
 
@@ -270,6 +274,7 @@ def test_no_circle_of_modules(project: dict[str, list[Import]]) -> None:
 @pytest.mark.parametrize(("module", "source", "match"), [
     ("pushpredict_core.bad", "import rclpy\n", "ROS is used only"),
     ("pushpredict_core.bad", "import yaml\n", "standard library and ['numpy', 'scipy']"),
+    ("pushpredict_core.bad", "import numba\n", "standard library and"),  # numba: pushpredict_core.compiled only
     ("pushpredict_core.bad", "import pybullet\n", "standard library and"),
     ("pushpredict_core.bad", "def f():\n    from rig_sim import world\n", "upwards"),
     ("pushpredict_core.bad", "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import pushpredict_data\n",
