@@ -50,6 +50,49 @@ class RandomPlanner:
         return pos, np.repeat(oq[:, None, :], t1, axis=1).copy(), np.ones((n, t1))
 
 
+def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Path) -> None:
+    """Top view of a few closed-loop sequences: the box after each push (observed, solid), the model's
+    prediction for that push (dashed), the finger lines and the goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pushpredict_core.features import qrot
+
+    half = np.array(shape.size[:2]) / 2.0
+    corners = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [-1, -1, 0]], float) * [*half, 0]
+
+    def outline(ax: Any, pose: list[float], **kw: Any) -> None:
+        p, q = np.array(pose[:3]), np.array(pose[3:])
+        c = qrot(np.broadcast_to(q, (5, 4)), corners) + p
+        ax.plot(c[:, 0], c[:, 1], **kw)
+
+    fig, axes = plt.subplots(1, len(goals), figsize=(4.2 * len(goals), 4.2), squeeze=False)
+    for ax, g in zip(axes[0], goals, strict=False):
+        q0 = [0.0, 0.0, np.sin(g["start_yaw"] / 2), np.cos(g["start_yaw"] / 2)]
+        outline(ax, [xy0[0], xy0[1], z0, *q0], color="0.5", lw=1.5)
+        for k, (obs, pred, (a, b)) in enumerate(zip(g["observed"], g["predicted"], g["pushes_xy"], strict=True)):
+            col = plt.cm.viridis(k / max(len(g["observed"]) - 1, 1))
+            outline(ax, pred, color=col, lw=1.0, ls="--")
+            outline(ax, obs, color=col, lw=1.8)
+            ax.annotate("", xy=b, xytext=a, arrowprops={"arrowstyle": "->", "color": col, "lw": 1.0})
+        ax.plot(g["goal"][0], g["goal"][1], "r*", ms=12)
+        ax.add_patch(plt.Circle(g["goal"][:2], 0.02, color="r", fill=False, lw=0.8))
+        ax.set_aspect("equal")
+        ax.set_title(f"{'reached' if g['success'] else 'not reached'}: {g['pushes']} pushes, "
+                     f"{100 * g['e_pos']:.1f} cm", fontsize=9)
+        ax.set_xlabel("x (m)")
+    axes[0][0].set_ylabel("y (m)")
+    fig.suptitle("push to goal: box after each push (solid: observed, dashed: predicted), finger lines, goal (red)",
+                 fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(".planning.png.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", required=True)
@@ -109,7 +152,12 @@ def main() -> int:
                               settings=settings, rng=rng)
             e_pos, e_yaw = pose_error(state["p"], state["q"], goal)
             per.append({"success": ep.success, "pushes": ep.pushes, "e_pos": float(e_pos),
-                        "e_yaw_deg": float(np.degrees(e_yaw)), "plan_s": [p.seconds for p in ep.plans]})
+                        "e_yaw_deg": float(np.degrees(e_yaw)), "plan_s": [p.seconds for p in ep.plans],
+                        "goal": [goal.x, goal.y, goal.yaw], "start_yaw": yaw0,
+                        "pushes_xy": [[p.start[:2].tolist(), p.end[:2].tolist()] for p in ep.plans],
+                        "predicted": [[*p.predicted_pos[-1].tolist(), *p.predicted_quat[-1].tolist()]
+                                      for p in ep.plans],
+                        "observed": [[*o[0].tolist(), *o[1].tolist()] for o in ep.observed]})
         times = [t for r in per for t in r["plan_s"]]
         results[name] = {
             "success": float(np.mean([r["success"] for r in per])),
@@ -124,6 +172,9 @@ def main() -> int:
     tmp.write_text(json.dumps({"goals": args.goals, "budget": args.budget, "candidates": args.candidates,
                                "seed": args.seed, "results": results}, indent=1))
     tmp.replace(out / "planning.json")
+    if "learned" in results:
+        plot(results["learned"]["per_goal"][:3], shape, world.protocol.object_xy, z0, out / "planning.png")
+        print(f"picture: {out / 'planning.png'}")
     print("| planner model | success (2 cm, 10 deg) | mean pushes | median final error | median planning s per push |")
     print("|---|---|---|---|---|")
     for name, r in results.items():
