@@ -48,7 +48,7 @@ from pushpredict_ros import common as C
 from pushpredict_ros.conversions import pose_stamped, stamp_to_sec
 from pushpredict_ros.tracking.calibration import BoardSpec, board_on_table, estimate_camera_in_table
 from pushpredict_ros.tracking.images import image_from_buffer
-from pushpredict_ros.tracking.markers import MarkerLayout, load_layout
+from pushpredict_ros.tracking.markers import MarkerLayout, load_layout, rig_layout
 from pushpredict_ros.tracking.se3 import pose_matrix, to_pq
 from pushpredict_ros.tracking.tracker import REFINEMENTS, PoseTracker, TrackResult, TrackState
 
@@ -100,12 +100,6 @@ def _layout(object_id: str, layout_file: str) -> MarkerLayout:
         return load_layout(layout_file)
     if not object_id:
         raise ValidationError("object_id: empty (set object_id or layout_file)")
-    from pushpredict_ros.tracking.evaluate import EVAL_OBJECTS, rig_layout
-
-    if object_id not in EVAL_OBJECTS:
-        raise ValidationError(
-            f"object_id: '{object_id}' has no built-in (rig_sim) marker layout; set layout_file"
-        )
     return rig_layout(object_id)
 
 

@@ -34,7 +34,7 @@ from pushpredict_core.episode import Episode, interpolate_poses, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.push import RECORD_HZ
 from pushpredict_ros.tracking.filter import TrackState
-from pushpredict_ros.tracking.markers import MarkerLayout, layout_from_dict
+from pushpredict_ros.tracking.markers import RIG_OBJECTS, rig_layout
 from pushpredict_ros.tracking.se3 import FloatArray, pose_matrix
 from pushpredict_ros.tracking.tracker import PoseTracker
 
@@ -44,7 +44,6 @@ __all__ = [
     "evaluate_on_rig",
     "render_frames",
     "rendered_pushes",
-    "rig_layout",
     "rig_tracker",
     "rig_world",
     "scripted_loss_case",
@@ -56,7 +55,7 @@ __all__ = [
 ]
 
 #: Objects the rig renders with markers (meshes other than these are not marker-textured).
-EVAL_OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
+EVAL_OBJECTS = RIG_OBJECTS
 
 
 def _check_args(object_id: str, pushes: int, width: int, height: int, rate_hz: float) -> None:
@@ -85,18 +84,6 @@ def rig_world(width: int, height: int, rate_hz: float, world: Any = None) -> Any
             f"rate_hz: {rate_hz:g} Hz does not divide the physics rate {1 / w.physics.time_step:g} Hz"
         )
     return replace(w, camera=replace(w.camera, width=int(width), height=int(height), fps=float(rate_hz)))
-
-
-def rig_layout(object_id: str, shape: Any = None, world: Any = None) -> MarkerLayout:
-    """The marker layout rig_sim paints on ``object_id`` (or on ``shape``), as a :class:`MarkerLayout`."""
-    from rig_sim.camera import ARUCO_DICT, marker_layout
-    from rig_sim.world import load_world
-
-    if shape is None:
-        w = world if world is not None else load_world()
-        shape = w.object(object_id).shape
-    return layout_from_dict({"object_id": object_id, "dictionary": ARUCO_DICT,
-                             "markers": [m.to_dict() for m in marker_layout(shape)]})
 
 
 def rig_tracker(object_id: str, world: Any, *, shape: Any = None, **settings: Any) -> PoseTracker:

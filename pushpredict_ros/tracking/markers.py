@@ -228,6 +228,30 @@ def load_layout(path: str | Path) -> MarkerLayout:
     return layout_from_dict(data)
 
 
+#: Objects the simulated rig paints markers on (rig_sim.camera.marker_layout; meshes are not).
+RIG_OBJECTS = ("polyflap", "box", "cylinder", "double_cylinder")
+
+
+def rig_layout(object_id: str, shape: Any = None, world: Any = None) -> MarkerLayout:
+    """The marker layout rig_sim paints on ``object_id`` (or on ``shape``), as a :class:`MarkerLayout`.
+
+    ``object_id`` must be one of :data:`RIG_OBJECTS` unless ``shape`` is given; the shape is
+    then ``world``'s (default: rig_sim's default world).
+    """
+    from rig_sim.camera import ARUCO_DICT, marker_layout
+    from rig_sim.world import load_world
+
+    if shape is None:
+        if object_id not in RIG_OBJECTS:
+            raise ValidationError(
+                f"object_id: '{object_id}' has no built-in (rig_sim) marker layout; set layout_file"
+            )
+        w = world if world is not None else load_world()
+        shape = w.object(object_id).shape
+    return layout_from_dict({"object_id": object_id, "dictionary": ARUCO_DICT,
+                             "markers": [m.to_dict() for m in marker_layout(shape)]})
+
+
 def box_layout(
     object_id: str,
     extents: ArrayLike,

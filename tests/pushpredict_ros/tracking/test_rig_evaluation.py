@@ -12,12 +12,12 @@ from pushpredict_core.errors import ValidationError
 from pushpredict_ros.tracking.evaluate import (
     FrameOutcome,
     evaluate_on_rig,
-    rig_layout,
     scripted_loss_case,
     tracked_dataset,
     tracked_episode,
 )
 from pushpredict_ros.tracking.filter import TrackState
+from pushpredict_ros.tracking.markers import rig_layout
 
 
 @pytest.mark.parametrize("object_id", ["box", "cylinder", "polyflap"])
