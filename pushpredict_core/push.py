@@ -25,6 +25,8 @@ RECORD_HZ = 15.0
 STILL_S = 1.0
 #: Seconds the finger moves in the paper's protocol (1 + 8 + 1 s in all).
 MOVE_S = 8.0
+#: Nominal length (m) of a push in the paper's protocol (25 +- 5 cm).
+PUSH_LENGTH_M = 0.25
 
 
 def finger_profile(

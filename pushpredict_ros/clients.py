@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
-from pushpredict_core.push import STILL_S, StraightPush
+from pushpredict_core.push import MOVE_S, PUSH_LENGTH_M, STILL_S, StraightPush
 from pushpredict_core.shapes import Shape, shape_from_dict
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
@@ -51,8 +51,8 @@ def default_push(
     base_xy: Sequence[float] = (0.0, 0.0),
     finger_radius: float = DEFAULT_FINGER_RADIUS,
     approach: float = 0.04,
-    length: float = 0.25,
-    duration: float = 8.0,
+    length: float = PUSH_LENGTH_M,
+    duration: float = MOVE_S,
 ) -> StraightPush:
     """A horizontal push from the arm base towards the object's centre, at the centre's height
     (at least 2 cm), starting ``approach`` before the object's bounding circle (table frame)."""

@@ -23,7 +23,7 @@ import yaml
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
-from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S
+from pushpredict_core.push import MOVE_S, PUSH_LENGTH_M, RECORD_HZ, STILL_S
 from pushpredict_core.shapes import Box, Cylinder, DoubleCylinder, Polyflap, Shape
 from rig_sim.noise import NoiseConfig as NoiseConfig  # re-exported: the noise model lives in rig_sim.noise
 from rig_sim.noise import noise_from_dict
@@ -99,7 +99,7 @@ class ProtocolConfig:
     go from the arm base towards it within a cone of full angle ``cone_deg``.
     """
 
-    length: float = 0.25
+    length: float = PUSH_LENGTH_M
     length_spread: float = 0.05
     cone_deg: float = 20.0
     duration: float = MOVE_S + 2.0 * STILL_S

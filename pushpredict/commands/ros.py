@@ -15,6 +15,7 @@ from typing import Any
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS
+from pushpredict_core.push import MOVE_S
 
 
 def _point(values: list[float] | None, name: str) -> Any:
@@ -59,7 +60,7 @@ def register(sub: Any) -> None:
         p.add_argument(
             "--end", type=float, nargs=3, metavar=("X", "Y", "Z"), help="finger end (table, m)"
         )
-        p.add_argument("--duration", type=float, default=8.0, help="motion duration, s (default 8)")
+        p.add_argument("--duration", type=float, default=MOVE_S, help=f"motion duration, s (default {MOVE_S:g})")
 
     pred = csub.add_parser(
         "predict", help="predict a push (default: a push on the object the rig reports now)"
