@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import qrot
-from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S
+from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S, finger_profile
 from pushpredict_core.shapes import Shape
 from pushpredict_core.trace import trace_contacts
 
@@ -231,10 +231,9 @@ def finger_paths(
     starts = contact - settings.approach * u
     ends = contact + length[:, None] * u
     t = np.arange(n_steps(settings) + 1) / settings.rate_hz
-    travel = np.clip((t - STILL_S) * settings.speed, 0.0, None)  # (T+1,)
-    total = settings.approach + length  # (N,)
-    s = np.minimum(travel[None, :], total[:, None])
-    paths = starts[:, None, :] + s[..., None] * u[:, None, :]
+    durations = (settings.approach + length) / settings.speed
+    paths = np.stack([finger_profile(a, b, t, duration=float(d), still=STILL_S)
+                      for a, b, d in zip(starts, ends, durations, strict=True)])
     return paths, starts, ends, ok
 
 

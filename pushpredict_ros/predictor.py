@@ -62,17 +62,16 @@ from pushpredict_core.episode import interpolate_poses
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.predictors import make_predictor
 from pushpredict_core.predictors.base import Predictor, get_predictor_class
+from pushpredict_core.push import RECORD_HZ, STILL_S, planned_finger_path
 from pushpredict_core.rollout import sampled_rollouts, spread
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
 from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
-    RECORD_HZ,
     candidate_markers,
     outline_markers,
     path_arrays,
     path_msg,
-    planned_finger_path,
     pose_arrays,
     pose_msg,
     push_from_parameters,
@@ -169,7 +168,7 @@ class PredictorNode(Node):
         d("max_push_duration", 600.0, "s: longest push (motion time) accepted")
         d("max_path_poses", 10000, "most poses of a request's finger_path")
         d("rate", RECORD_HZ, "Hz: prediction step rate")
-        d("still_time", 1.0, "s the finger rests at both ends of a push given by parameters")
+        d("still_time", STILL_S, "s the finger rests at both ends of a push given by parameters")
         d("seed", 0, "seed of the predictors' sampling")
         d("marker_every", 15, "steps between drawn object outlines")
         d("max_candidates", 64, "most candidate pushes of one PredictPushes request")

@@ -26,6 +26,7 @@ from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import Pose
 from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.base import Predictor, register
+from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.rollout import check_rollout_inputs
 from rig_sim.replay import replay
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, WorldConfig, load_world
@@ -125,7 +126,7 @@ class PhysicsPredictor(Predictor):
         rolling_friction: Sequence[float] | None = None,
         restitution: Sequence[float] | None = None,
         tune_episodes: int = 8,
-        rate_hz: float = 15.0,
+        rate_hz: float = RECORD_HZ,
         seed: int = 0,
     ) -> None:
         self.grid = grid
