@@ -129,11 +129,14 @@ class SelectionResult:
 
     ``scales[factor]`` maps ``<transform>.p`` / ``<transform>.r`` (inputs) and
     ``output.p`` / ``output.r`` to the multiplier of the rule-of-thumb bandwidth.
+    ``objective_end`` is the held-out one-step objective of the returned ``scales`` (after the
+    rollout stage's shrink ``s^alpha``), ``objective_one_step`` the best one of the one-step search.
     """
 
     scales: dict[str, dict[str, float]]
     objective_start: float
     objective_end: float
+    objective_one_step: float
     evaluations: int
     seconds: float
     holdout_pushes: int
@@ -281,10 +284,15 @@ def select_bandwidths(
         for i in one_step:
             current[i] = {k: float(v**alpha) for k, v in one_step[i].items()}
             apply(i)
+    one_step_best = best
+    if alpha != 1.0:  # report the one-step objective of the multipliers returned, not of the stage-1 best
+        best = objective()
+        history.pop()
     return SelectionResult(
         scales={model.factor_names_[i]: dict(c) for i, c in enumerate(current)},
         objective_start=start,
         objective_end=best,
+        objective_one_step=one_step_best,
         evaluations=len(history),
         seconds=time.perf_counter() - t0,
         holdout_pushes=len(holdout),

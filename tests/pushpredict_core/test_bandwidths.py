@@ -74,13 +74,17 @@ def test_selection_lowers_the_held_out_one_step_error_it_reports() -> None:
     fit, hold = split_holdout(train, 0.15, np.random.default_rng(0))
     m = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb").fit(fit)
     before = _objective(m, hold)
-    res = select_bandwidths(m, hold, SelectionSettings(max_steps=10_000, budget_s=30.0))
+    # bounded by its evaluation count, not by time (a time budget cut short on a loaded machine
+    # changes what is chosen)
+    res = select_bandwidths(m, hold, SelectionSettings(max_steps=10_000, budget_s=3600.0))
+    assert not res.stopped_by_budget
     after = _objective(m, hold)
     # the reported objective is the one recomputed independently here, and it fell
     assert res.objective_start == pytest.approx(before, rel=1e-12)
     assert res.objective_end == pytest.approx(after, rel=1e-12)
     assert after < 0.9 * before
-    assert res.evaluations == len(res.history) and min(res.history) == pytest.approx(after)
+    assert res.evaluations == len(res.history) and min(res.history) == pytest.approx(res.objective_one_step)
+    assert res.alpha != 1.0 or res.objective_one_step == res.objective_end
     assert set(res.scales) == {"global", "agent"}
     assert set(res.scales["agent"]) == {"agent_motion.p", "agent_motion.r", "agent_rel.p", "agent_rel.r",
                                         "output.p", "output.r"}
