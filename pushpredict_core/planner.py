@@ -368,8 +368,12 @@ def push_to_goal(
         if reached(pose[0], pose[1], goal):
             out.success, out.reason = True, "reached"
             return out
-        plan = plan_push(predictor, shape, pose[0], pose[1], goal, finger_radius=finger_radius,
-                         settings=settings, rng=gen)
+        try:
+            plan = plan_push(predictor, shape, pose[0], pose[1], goal, finger_radius=finger_radius,
+                             settings=settings, rng=gen)
+        except ValidationError as exc:  # e.g. no line reaches an object that fell over: end, do not crash
+            out.reason = f"no plan: {exc} (object at {np.round(pose[0], 3).tolist()})"
+            return out
         execute(plan)
         pose = observe()
         out.plans.append(plan)

@@ -153,6 +153,7 @@ def main() -> int:
             e_pos, e_yaw = pose_error(state["p"], state["q"], goal)
             per.append({"success": ep.success, "pushes": ep.pushes, "e_pos": float(e_pos),
                         "e_yaw_deg": float(np.degrees(e_yaw)), "plan_s": [p.seconds for p in ep.plans],
+                        "reason": ep.reason,
                         "goal": [goal.x, goal.y, goal.yaw], "start_yaw": yaw0,
                         "pushes_xy": [[p.start[:2].tolist(), p.end[:2].tolist()] for p in ep.plans],
                         "predicted": [[*p.predicted_pos[-1].tolist(), *p.predicted_quat[-1].tolist()]

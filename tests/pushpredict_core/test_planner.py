@@ -130,3 +130,12 @@ def test_unknown_setting_and_bad_goals_are_refused() -> None:
         Goal(x=5.0, y=0.0).check()
     with pytest.raises(ValidationError, match="budget"):
         push_to_goal(Carried(), BOX, lambda: (P0, Q0), lambda p: None, Goal(x=0.4, y=0.0), finger_radius=R, budget=0)
+
+
+def test_no_line_reaching_the_object_ends_the_loop_with_a_reason() -> None:
+    """Finger lines 50 cm above the box touch nothing: the loop ends, saying why, without a push."""
+    executed = []
+    ep = push_to_goal(Carried(), BOX, lambda: (P0, Q0), executed.append, Goal(x=0.45, y=0.0), finger_radius=R,
+                      budget=3, settings=PlannerSettings(candidates=8, iterations=1, height=0.5))
+    assert not ep.success and ep.pushes == 0 and executed == []
+    assert ep.reason.startswith("no plan: planner: no candidate push line touches the object")
