@@ -29,6 +29,7 @@ import yaml
 
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.metrics import push_errors, step_errors
+from pushpredict_core.push import RECORD_HZ, StraightPush
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -74,6 +75,13 @@ def suite_config(
                 "module": "pushpredict_ros.predictor",
                 "parameters": {"model_dir": models, "object_id": "box", "model": ""},
             },
+            {
+                "name": "planner",
+                "module": "pushpredict_ros.planner",
+                # forward pushes as in training: 40 deg around the direction from the arm base (table +x)
+                "parameters": {"model_dir": models, "prefer": predictor, "candidates": 32, "iterations": 2,
+                               "cone_deg": 40.0, "axis_deg": 0.0, "axis_frame": "table"},
+            },
         ],
     }
 
@@ -90,8 +98,9 @@ def _episode_for(client: Any, index: int, timeout: float = 10.0) -> Any:
     raise PushPredictError(f"episode {index} was not published within {timeout:g} s")
 
 
-def _wait_model(client: Any, n_updates: int, timeout: float = 60.0) -> str:
-    """Wait until the trainer published ``n_updates`` models and the predictor runs the last."""
+def _wait_model(client: Any, n_updates: int, timeout: float = 300.0) -> str:
+    """Wait until the trainer published ``n_updates`` models and the predictor runs the last
+    (a training run selects bandwidths within a 120 s budget: on a busy machine one takes a minute or more)."""
     deadline = time.monotonic() + timeout
     while len(client.model_updates) < n_updates:
         if time.monotonic() > deadline:
@@ -112,7 +121,6 @@ def run_pushes(
 ) -> list[dict[str, Any]]:
     """The push loop: reset, predict, push, score. Returns one record per push."""
     from pushpredict_ros.clients import prediction_json
-    from pushpredict_ros.conversions import StraightPush
     from rig_sim.protocol import sample_push
     from rig_sim.world import load_world
 
@@ -183,6 +191,21 @@ def run_pushes(
 
 
 # ---------------------------------------------------------------- report
+def push_to_goal_episode(client: Any, *, log: Any = print, budget: int = 3) -> dict[str, Any]:
+    """One PushToGoal goal on the fake rig: the box 8 cm further from the arm base than it is now."""
+    pos, _quat = client.object_pose()
+    gx, gy = float(pos[0]) + 0.08, float(pos[1])
+    log(f"demo: push to goal ({gx:.3f}, {gy:.3f}) within 2 cm, at most {budget} pushes (planner node)")
+    t0 = time.monotonic()
+    res, feedback = client.push_to_goal(gx, gy, tol_pos=0.02, budget=budget, timeout=900.0)
+    out = {"goal": [gx, gy], "success": bool(res.success), "message": res.message, "pushes": int(res.pushes),
+           "final_error_pos": float(res.final_error_pos), "wall_s": time.monotonic() - t0,
+           "feedback": [{"push": int(f.push_index), "error_pos": float(f.error_pos),
+                         "planning_seconds": float(f.planning_seconds)} for f in feedback]}
+    log(f"demo: push to goal {res.message} after {res.pushes} pushes, final error {100 * res.final_error_pos:.1f} cm")
+    return out
+
+
 def _filmstrip_push(records: list[dict[str, Any]]) -> int:
     """The last push that moved the object by more than 5 cm (else the last push)."""
     moved = [k for k, r in enumerate(records) if r["moved_m"] > 0.05]
@@ -264,7 +287,7 @@ def _plots(
                 ax.plot(s[:, 0], s[:, 1], color=color, lw=0.8, label=label)
         ax.plot(fpos[: k + 1, 0], fpos[: k + 1, 1], color="tab:red", lw=1)
         ax.plot(fpos[k, 0], fpos[k, 1], "o", color="tab:red", ms=4)
-        ax.set_title(f"t = {k / 15:.1f} s", fontsize=8)
+        ax.set_title(f"t = {k / RECORD_HZ:.1f} s", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
@@ -289,6 +312,7 @@ def write_report(
     wall_s: float,
     args: argparse.Namespace,
     baseline: tuple[np.ndarray, np.ndarray] | None = None,
+    goal: dict[str, Any] | None = None,
 ) -> Path:
     errors_png, film_png = _plots(out, records, shape, baseline)
     by_model: dict[str, list[float]] = {}
@@ -335,6 +359,19 @@ def write_report(
             f"| {r['push'] + 1} | {r['model']} | {r['E_av_norm']:.3f} | {1e3 * r['E_av']:.1f} | "
             f"{1e3 * r['moved_m']:.1f} | {r['compute_ms']:.0f} | {r['round_trip_ms']:.0f} |"
         )
+    if goal is not None:
+        lines += [
+            "",
+            "## Push to goal (planner node, PushToGoal action)",
+            "",
+            f"Goal ({goal['goal'][0]:.3f}, {goal['goal'][1]:.3f}) m, within 2 cm: **{goal['message']}** after "
+            f"{goal['pushes']} pushes, final error {100 * goal['final_error_pos']:.1f} cm, {goal['wall_s']:.0f} s.",
+            "",
+            "| push | error to goal after it (cm) | planning (s) |",
+            "|---|---|---|",
+        ]
+        lines += [f"| {f['push'] + 1} | {100 * f['error_pos']:.1f} | {f['planning_seconds']:.1f} |"
+                  for f in goal["feedback"]]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     slim = [
@@ -342,7 +379,7 @@ def write_report(
         for r in records
     ]
     (out / "results.json").write_text(
-        json.dumps({"wall_s": wall_s, "pushes": slim}, indent=1), encoding="utf-8"
+        json.dumps({"wall_s": wall_s, "pushes": slim, "push_to_goal": goal}, indent=1), encoding="utf-8"
     )
     return path
 
@@ -445,8 +482,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         bp = prediction_json(base)["poses"]
         baseline = (np.array([p["position"] for p in bp]), np.array([p["orientation"] for p in bp]))
+        goal = push_to_goal_episode(client, log=lambda s: print(s, flush=True))
         wall = time.monotonic() - t0
-        report = write_report(out, records, shape, wall, args, baseline)
+        report = write_report(out, records, shape, wall, args, baseline, goal)
         print(f"demo: done in {wall:.0f} s; report {report}", flush=True)
     except (PushPredictError, ValidationError) as exc:
         print(f"demo: error: {exc} (see {out / 'launch.log'})", file=sys.stderr)

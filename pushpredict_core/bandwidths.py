@@ -33,7 +33,7 @@ measured on 40 clean box pushes: moving pushes 0.205 -> 0.139 E_av^norm but
 glancing ones 1.53 -> 2.37).  A second stage therefore rolls the held-out
 pushes out open loop (up to ``rollout_pushes`` of them) with the multipliers
 shrunk towards the rule of thumb,
-``s^alpha``: ``alpha`` = 1 and 0.5, then 0.25 or 0.75 on the better side (``ROLLOUT_ALPHAS``),
+``s^alpha``: ``alpha`` = 1 and 0.5, then 0.25 or 0.75 on the better side,
 and keeps the ``alpha`` of the lowest held-out E_av^norm.
 
 The search is bounded by ``max_evaluations`` one-step evaluations (so that its result
@@ -70,8 +70,6 @@ FACTOR_BLOCKS: dict[str, tuple[str, ...]] = {
 }
 MIN_SCALE = 1.0 / 64.0
 MAX_SCALE = 16.0
-#: shrinkage exponents tried by the rollout stage (1 = the one-step choice, 0 would be the rule of thumb)
-ROLLOUT_ALPHAS = (1.0, 0.75, 0.5, 0.25)
 #: share of the time budget the one-step search may use (the rest is the rollout stage's)
 STAGE1_SHARE = 0.7
 
@@ -131,11 +129,14 @@ class SelectionResult:
 
     ``scales[factor]`` maps ``<transform>.p`` / ``<transform>.r`` (inputs) and
     ``output.p`` / ``output.r`` to the multiplier of the rule-of-thumb bandwidth.
+    ``objective_end`` is the held-out one-step objective of the returned ``scales`` (after the
+    rollout stage's shrink ``s^alpha``), ``objective_one_step`` the best one of the one-step search.
     """
 
     scales: dict[str, dict[str, float]]
     objective_start: float
     objective_end: float
+    objective_one_step: float
     evaluations: int
     seconds: float
     holdout_pushes: int
@@ -283,10 +284,15 @@ def select_bandwidths(
         for i in one_step:
             current[i] = {k: float(v**alpha) for k, v in one_step[i].items()}
             apply(i)
+    one_step_best = best
+    if alpha != 1.0:  # report the one-step objective of the multipliers returned, not of the stage-1 best
+        best = objective()
+        history.pop()
     return SelectionResult(
         scales={model.factor_names_[i]: dict(c) for i, c in enumerate(current)},
         objective_start=start,
         objective_end=best,
+        objective_one_step=one_step_best,
         evaluations=len(history),
         seconds=time.perf_counter() - t0,
         holdout_pushes=len(holdout),

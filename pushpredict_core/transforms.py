@@ -246,18 +246,19 @@ def rotate_vectors(q: FloatArray, v: FloatArray) -> FloatArray:
     ``v' = v + 2 w (u x v) + 2 u x (u x v)`` with ``u`` the vector part; the
     same formula scipy uses, vectorised without per-call overhead.
     """
-    u = q[..., :3]
-    w = q[..., 3:4]
-    uv = _cross(u, v)
-    return v + 2.0 * (w * uv + _cross(u, uv))
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``np.cross`` of ``(..., 3)`` arrays, written out (the same products in the same order): numpy's
-    costs ~10 us per call in axis bookkeeping, which dominated one-query steps of the rollouts."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    ux, uy, uz, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    # the cross products written out in np.cross's order of operations (bitwise the same
+    # results; np.cross's axis handling cost 60 % of a rollout's time)
+    cx = uy * vz - uz * vy
+    cy = uz * vx - ux * vz
+    cz = ux * vy - uy * vx
+    ddx = uy * cz - uz * cy
+    ddy = uz * cx - ux * cz
+    ddz = ux * cy - uy * cx
+    return np.stack([vx + 2.0 * (w * cx + ddx), vy + 2.0 * (w * cy + ddy), vz + 2.0 * (w * cz + ddz)], axis=-1)
 
 
 def relative(x_in_i: Transform, y_in_i: Transform) -> Transform:
@@ -331,11 +332,6 @@ def quat_distance(q1: ArrayLike, q2: ArrayLike) -> FloatArray:
     b = np.asarray(q2, dtype=np.float64)
     dot = np.abs(np.sum(a * b, axis=-1))
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
-
-
-def quat_abs_dot(q1: ArrayLike, q2: ArrayLike) -> FloatArray:
-    """``|q1 . q2|`` for unit quaternions ``(..., 4)`` (double cover handled)."""
-    return np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1))
 
 
 def euler_to_rotation(abg: ArrayLike) -> Rotation:

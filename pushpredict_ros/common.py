@@ -2,6 +2,7 @@
 
 Topic, service and action names are absolute (``/pushpredict/...``) so that nodes started in
 separate processes meet without remapping; each node takes its topic names as parameters too.
+They are defined once, in :mod:`pushpredict_data.names`, and re-exported here.
 """
 
 from __future__ import annotations
@@ -18,30 +19,11 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
-from pushpredict_core.errors import PushPredictError
+from pushpredict_core.errors import PushPredictError, ValidationError
 
-TABLE_FRAME = "table"
-# -- topics
-JOINT_STATES = "/joint_states"
-FINGER_POSE = "/pushpredict/finger_pose"
-OBJECT_POSE = "/pushpredict/object_pose"
-OBJECT_INFO = "/pushpredict/object_info"
-PUSH_EVENT = "/pushpredict/push_event"
-EPISODES = "/pushpredict/episodes"
-MODEL_UPDATE = "/pushpredict/model_update"
-PREDICTION = "/pushpredict/prediction"
-PREDICTED_PATH = "/pushpredict/predicted_path"
-PREDICTION_MARKERS = "/pushpredict/prediction_markers"
-CAMERA_IMAGE = "/camera/image_raw"
-CAMERA_INFO = "/camera/camera_info"
-# -- services and actions
-EXECUTE_PUSH = "/pushpredict/execute_push"
-STOP = "/pushpredict/stop"
-RESET_OBJECT = "/pushpredict/reset_object"
-PREDICT_PUSH = "/pushpredict/predict_push"
-LIST_MODELS = "/pushpredict/list_models"
-LOAD_MODEL = "/pushpredict/load_model"
-RETRAIN = "/pushpredict/retrain"
+# Topic, service, action and frame names (TABLE_FRAME, FINGER_POSE, PREDICT_PUSH, ...) are
+# owned by pushpredict_data.names and re-exported here, so nodes write ``C.FINGER_POSE``.
+from pushpredict_data.names import *  # noqa: F403
 
 #: Poses and joint states: reliable, a deep queue (the recorder needs every sample).
 STATE_QOS = QoSProfile(
@@ -108,12 +90,14 @@ def run_node(
     """Start rclpy with local discovery, spin the node ``factory()`` on a multi-threaded
     executor until Ctrl-C / SIGTERM, then clean up. Returns the process exit code.
 
-    A :class:`PushPredictError` raised while building the node (bad parameter) is printed as
-    one line and gives exit code 2.
+    A :class:`PushPredictError` raised while building the node (bad parameter), or a parameter
+    given that the node does not have (:func:`~pushpredict_ros.params.unknown_overrides`), is
+    printed as one line and gives exit code 2.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 
+    from pushpredict_ros.params import unknown_overrides, unknown_parameters_message
     from pushpredict_ros.ros_env import ensure_local_discovery
 
     ensure_local_discovery()
@@ -122,6 +106,9 @@ def run_node(
     code = 0
     try:
         node = factory()
+        unknown = unknown_overrides(node)
+        if unknown:
+            raise ValidationError(f"node {node.get_name()}: {unknown_parameters_message(node, unknown)}")
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         executor.spin()

@@ -1,15 +1,15 @@
 """Translate between ROS messages and pushpredict's core types (numpy arrays, episodes).
 
 Frames: every pose here is in the table frame (``frame_id`` ``table``, z = 0 on the table
-surface), positions in metres, quaternions ``(x, y, z, w)``. No maths beyond unpacking, except
-:func:`planned_finger_path`, the one definition of a straight push's finger trajectory that the
-arm driver executes and the predictor predicts (they must agree step for step).
+surface), positions in metres, quaternions ``(x, y, z, w)``. No maths beyond unpacking. A straight
+push's finger trajectory (what the arm driver executes and the predictor predicts) is defined once,
+in :mod:`pushpredict_core.push`; :data:`RECORD_HZ`, :data:`STILL_S`, :class:`StraightPush` and
+:func:`planned_finger_path` are re-exported from there.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,13 +26,13 @@ from visualization_msgs.msg import Marker, MarkerArray
 from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.metrics import transform_points
+from pushpredict_core.push import RECORD_HZ as RECORD_HZ
+from pushpredict_core.push import STILL_S, StraightPush
+from pushpredict_core.push import planned_finger_path as planned_finger_path
 from pushpredict_core.shapes import Shape, shape_from_json
+from pushpredict_data.names import TABLE_FRAME
 
 FloatArray = NDArray[np.float64]
-TABLE_FRAME = "table"
-RECORD_HZ = 15.0
-#: Seconds the finger rests at the start and at the end of a push (paper protocol: 1 s each).
-STILL_S = 1.0
 
 
 # ---------------------------------------------------------------- time
@@ -111,24 +111,6 @@ def path_arrays(path: Path) -> PathArrays:
 
 
 # ---------------------------------------------------------------- pushes
-@dataclass(frozen=True)
-class StraightPush:
-    """A straight finger push in the table frame: ``start``/``end`` ``(3,)`` m, motion ``duration`` s.
-
-    The finger rests ``still`` s at ``start``, moves at constant speed to ``end`` in
-    ``duration`` s, and rests ``still`` s at ``end`` (the paper's protocol: 1 + 8 + 1 s).
-    """
-
-    start: FloatArray
-    end: FloatArray
-    duration: float
-    still: float = STILL_S
-
-    @property
-    def total(self) -> float:
-        return self.duration + 2.0 * self.still
-
-
 def push_from_parameters(msg: PushParameters, *, still: float = STILL_S) -> StraightPush:
     """Straight push of a ``PushParameters`` message (direction normalised here).
 
@@ -167,22 +149,6 @@ def push_parameters(
     u = d / length if length > 0 else d
     msg.direction.x, msg.direction.y, msg.direction.z = (float(v) for v in u)
     return msg
-
-
-def planned_finger_path(push: StraightPush, n_steps: int, rate_hz: float = RECORD_HZ) -> FloatArray:
-    """Finger positions ``(n_steps + 1, 3)`` at ``t_k = k / rate_hz`` (table frame).
-
-    The same profile the arm driver executes: still at ``start`` for ``push.still`` s,
-    constant speed to ``end`` over ``push.duration`` s, then still at ``end``.
-    """
-    t = np.arange(n_steps + 1, dtype=float) / rate_hz
-    s = np.clip((t - push.still) / push.duration, 0.0, 1.0)
-    return push.start + np.multiply.outer(s, push.end - push.start)
-
-
-def default_horizon(push: StraightPush, rate_hz: float = RECORD_HZ) -> int:
-    """Steps covering the whole push at ``rate_hz`` (150 for the 1 + 8 + 1 s protocol)."""
-    return math.floor(push.total * rate_hz + 1e-9)
 
 
 # ---------------------------------------------------------------- episodes
@@ -287,5 +253,44 @@ def outline_markers(
         m.scale.x = 0.002
         m.color = rgba
         m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in world[j]]
+        out.markers.append(m)
+    return out
+
+
+def candidate_markers(
+    pos: ArrayLike,
+    goal_error: ArrayLike | None,
+    *,
+    stamp: Time,
+    frame_id: str = TABLE_FRAME,
+    ns: str = "candidates",
+) -> MarkerArray:
+    """Predicted object paths of candidate pushes ``(N, T+1, 3)`` as LINE_STRIP markers (ids ``0..N-1``
+    after a DELETEALL), coloured by ``goal_error`` ``(N,)`` from green (smallest) to red (largest);
+    without errors all blue."""
+    pa = np.asarray(pos, dtype=float)
+    out = MarkerArray()
+    out.markers.append(
+        Marker(header=Header(stamp=stamp, frame_id=frame_id), ns=ns, action=Marker.DELETEALL)
+    )
+    if goal_error is not None:
+        e = np.asarray(goal_error, dtype=float)
+        span = float(e.max() - e.min())
+        t = (e - e.min()) / span if span > 0 else np.zeros_like(e)
+    for i in range(pa.shape[0]):
+        m = Marker(
+            header=Header(stamp=stamp, frame_id=frame_id),
+            ns=ns,
+            id=i,
+            type=Marker.LINE_STRIP,
+            action=Marker.ADD,
+        )
+        m.pose.orientation.w = 1.0
+        m.scale.x = 0.003
+        if goal_error is None:
+            m.color = ColorRGBA(r=0.1, g=0.6, b=1.0, a=0.8)
+        else:
+            m.color = ColorRGBA(r=float(t[i]), g=float(1.0 - t[i]), b=0.0, a=0.9)
+        m.points = [Point(x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in pa[i]]
         out.markers.append(m)
     return out

@@ -13,7 +13,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
+
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.features import DEFAULT_FINGER_RADIUS
+from pushpredict_core.push import MOVE_S
 
 
 def _point(values: list[float] | None, name: str) -> Any:
@@ -58,7 +62,7 @@ def register(sub: Any) -> None:
         p.add_argument(
             "--end", type=float, nargs=3, metavar=("X", "Y", "Z"), help="finger end (table, m)"
         )
-        p.add_argument("--duration", type=float, default=8.0, help="motion duration, s (default 8)")
+        p.add_argument("--duration", type=float, default=MOVE_S, help=f"motion duration, s (default {MOVE_S:g})")
 
     pred = csub.add_parser(
         "predict", help="predict a push (default: a push on the object the rig reports now)"
@@ -73,6 +77,26 @@ def register(sub: Any) -> None:
     )
     common(pred)
     pred.set_defaults(func=run_predict)
+
+    many = csub.add_parser(
+        "predict-many",
+        help="predict several candidate pushes at once (PredictPushes), with their spread",
+        description="A fan of --pushes straight pushes through the object the rig reports "
+        "(directions within +-30 deg of the default push), predicted in one call.",
+    )
+    many.add_argument("--pushes", type=int, default=8, help="number of candidates (default 8)")
+    many.add_argument(
+        "--samples", type=int, default=0, help="sampled rollouts per candidate (default 0)"
+    )
+    many.add_argument(
+        "--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), help="goal position (table, m)"
+    )
+    many.add_argument("--duration", type=float, default=8.0, help="motion duration, s (default 8)")
+    many.add_argument("--object", default="", help="object id (default: the rig's / predictor's)")
+    many.add_argument("--horizon", type=int, default=0, help="steps to predict (0: whole push)")
+    many.add_argument("--model", default="", help="model or predictor name (default: active)")
+    common(many)
+    many.set_defaults(func=run_predict_many)
 
     push = csub.add_parser("push", help="execute a straight push through the ExecutePush action")
     push_args(push)
@@ -95,6 +119,16 @@ def register(sub: Any) -> None:
     retrain.add_argument("--no-wait", action="store_true", help="return once training started")
     common(retrain)
     retrain.set_defaults(func=run_retrain)
+
+    goal = csub.add_parser("push-to-goal", help="bring the object to a goal pose (planner node, PushToGoal)")
+    goal.add_argument("--x", type=float, required=True, help="goal x (table, m)")
+    goal.add_argument("--y", type=float, required=True, help="goal y (table, m)")
+    goal.add_argument("--yaw", type=float, default=None, help="goal yaw (deg; default: any)")
+    goal.add_argument("--tol-pos", type=float, default=0.02, help="position tolerance (m, default 0.02)")
+    goal.add_argument("--tol-yaw", type=float, default=10.0, help="yaw tolerance (deg, default 10)")
+    goal.add_argument("--budget", type=int, default=8, help="most pushes (default 8)")
+    common(goal)
+    goal.set_defaults(func=run_push_to_goal, timeout=900.0)
 
     rep = sub.add_parser(
         "replay",
@@ -152,8 +186,8 @@ def _check_push_args(args: argparse.Namespace) -> None:
 
 
 def _push_from_args(args: argparse.Namespace, client: Any, pose: Any = None) -> Any:
+    from pushpredict_core.push import STILL_S, StraightPush
     from pushpredict_ros.clients import default_push
-    from pushpredict_ros.conversions import STILL_S, StraightPush
 
     start, end = _point(args.start, "--start"), _point(args.end, "--end")
     if start is not None:
@@ -165,7 +199,7 @@ def _push_from_args(args: argparse.Namespace, client: Any, pose: Any = None) -> 
         pos,
         shape,
         base_xy=info.get("arm_base_xy", (0.0, 0.0)),
-        finger_radius=float(info.get("finger_radius", 0.015)),
+        finger_radius=float(info.get("finger_radius", DEFAULT_FINGER_RADIUS)),
         duration=float(args.duration),
     )
     return push, (pos, quat)
@@ -211,6 +245,65 @@ def run_predict(args: argparse.Namespace) -> int:
     return 0 if out["success"] else 1
 
 
+def fan_of_pushes(push: Any, centre: Any, n: int, spread_deg: float = 30.0) -> list[Any]:
+    """``n`` straight pushes like ``push`` with their directions turned about ``centre`` (vertical
+    axis) evenly within +-``spread_deg`` (one push: ``push`` itself)."""
+    from pushpredict_ros.conversions import StraightPush
+
+    angles = np.radians(np.linspace(-spread_deg, spread_deg, n)) if n > 1 else np.zeros(1)
+    c = np.asarray(centre, dtype=float)
+    out = []
+    for a in angles:
+        rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+        s = c + rot @ (push.start - c)
+        s[2] = push.start[2]
+        e = s + rot @ (push.end - push.start)
+        out.append(StraightPush(s, e, push.duration, push.still))
+    return out
+
+
+def run_predict_many(args: argparse.Namespace) -> int:
+    from pushpredict_ros.clients import predictions_json
+
+    if args.pushes < 1:
+        raise ValidationError(f"--pushes: must be >= 1, got {args.pushes}")
+    if args.samples < 0 or args.horizon < 0:
+        raise ValidationError("--samples and --horizon: must be >= 0")
+    if not args.duration > 0:
+        raise ValidationError(f"--duration: must be > 0 s, got {args.duration}")
+    goal = _point(args.goal, "--goal")
+    args.start = args.end = None
+    with _client(args) as client:
+        client.wait_for(services=("predict_many",), timeout=args.timeout)
+        push, initial = _push_from_args(args, client)
+        pushes = fan_of_pushes(push, initial[0], args.pushes)
+        resp = client.predict_many(
+            pushes=pushes,
+            initial_pose=initial,
+            samples=args.samples,
+            goal=goal,
+            object_id=args.object,
+            horizon=args.horizon,
+            model_name=args.model,
+            timeout=args.timeout,
+        )
+    out = predictions_json(resp)
+    out["pushes"] = [{"start": p.start.tolist(), "end": p.end.tolist(), "duration": p.duration}
+                     for p in pushes]
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"{'ok' if out['success'] else 'refused'}: {out['message']} "
+            f"(compute {out['compute_time']:.2f} s)"
+        )
+        for i, c in enumerate(out["candidates"]):
+            extra = "" if c["final_position_std"] is None else f" +- {c['final_position_std']:.3f} m"
+            goal_s = "" if c["goal_error"] is None else f", {c['goal_error']:.3f} m from the goal"
+            print(f"  {i}: final {[round(v, 3) for v in c['final_position']]}{extra}{goal_s}")
+    return 0 if out["success"] else 1
+
+
 def run_push(args: argparse.Namespace) -> int:
     _check_push_args(args)
     with _client(args) as client:
@@ -227,6 +320,41 @@ def run_push(args: argparse.Namespace) -> int:
         "duration": push.duration,
     }
     print(json.dumps(out) if args.json else f"{'ok' if res.success else 'failed'}: {res.message}")
+    return 0 if res.success else 1
+
+
+def run_push_to_goal(args: argparse.Namespace) -> int:
+    import math
+
+    vals = [args.x, args.y, args.tol_pos, args.tol_yaw] + ([] if args.yaw is None else [args.yaw])
+    if not all(math.isfinite(v) for v in vals):
+        raise ValidationError("push-to-goal: --x, --y, --yaw and the tolerances must be finite")
+    if not 0 < args.tol_pos <= 0.5:
+        raise ValidationError(f"--tol-pos: must be in (0, 0.5] m, got {args.tol_pos}")
+    if not 0 < args.tol_yaw <= 180:
+        raise ValidationError(f"--tol-yaw: must be in (0, 180] deg, got {args.tol_yaw}")
+    if not 1 <= args.budget <= 100:
+        raise ValidationError(f"--budget: must be in [1, 100], got {args.budget}")
+    with _client(args) as client:
+        res, feedback = client.push_to_goal(
+            args.x, args.y, yaw=None if args.yaw is None else math.radians(args.yaw), tol_pos=args.tol_pos,
+            tol_yaw=math.radians(args.tol_yaw), budget=args.budget, timeout=args.timeout)
+    out = {
+        "success": bool(res.success),
+        "message": res.message,
+        "pushes": int(res.pushes),
+        "final_error_pos": float(res.final_error_pos),
+        "final_error_yaw_deg": math.degrees(float(res.final_error_yaw)),
+        "final_position": [res.final_pose.position.x, res.final_pose.position.y, res.final_pose.position.z],
+        "feedback": [{"push": int(f.push_index), "start": [f.start.x, f.start.y, f.start.z],
+                      "end": [f.end.x, f.end.y, f.end.z], "error_pos": float(f.error_pos),
+                      "planning_seconds": float(f.planning_seconds)} for f in feedback],
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{'reached' if res.success else 'not reached'}: {res.message} after {out['pushes']} pushes, "
+              f"final error {100 * out['final_error_pos']:.1f} cm / {out['final_error_yaw_deg']:.1f} deg")
     return 0 if res.success else 1
 
 

@@ -19,6 +19,7 @@ from pushpredict_core.transforms import (
     inertial_motion,
     quat_distance,
     relative,
+    rotate_vectors,
     rotation_to_euler,
     to_body,
     to_inertial,
@@ -191,10 +192,17 @@ def test_unknown_parameterisation() -> None:
         to_vector(Transform.identity(1), "rodrigues")
 
 
-@pytest.mark.parametrize(("sa", "sb"), [((3,), (3,)), ((50, 3), (50, 3)), ((50, 7, 3), (7, 3)), ((1, 3), (9, 3))])
-def test_written_out_cross_is_numpys(sa: tuple[int, ...], sb: tuple[int, ...]) -> None:
-    from pushpredict_core.transforms import _cross
-
-    rng = np.random.default_rng(7)
-    a, b = rng.normal(size=sa), rng.normal(size=sb)
-    np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))
+@pytest.mark.parametrize(("q_shape", "v_shape"), [((5, 4), (5, 3)), ((7, 1, 4), (7, 9, 3)), ((4,), (6, 3)),
+                                                  ((3, 2, 4), (3, 1, 3)), ((1, 4), (3,))])
+def test_rotate_vectors_bitwise_equal_to_np_cross_formula(q_shape: tuple[int, ...], v_shape: tuple[int, ...]) -> None:
+    """The written-out cross products give exactly the np.cross formula's results (rollouts stay identical)."""
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=q_shape)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    v = rng.normal(size=v_shape)
+    u, w = q[..., :3], q[..., 3:4]
+    uv = np.cross(u, v)
+    ref = v + 2.0 * (w * uv + np.cross(u, uv))
+    out = rotate_vectors(q, v)
+    assert out.shape == ref.shape
+    assert np.array_equal(out, ref)

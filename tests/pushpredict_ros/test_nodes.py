@@ -26,22 +26,18 @@ from pushpredict.cli import main as cli_main
 from pushpredict_core.episode import make_episode
 from pushpredict_core.errors import BagError, ValidationError
 from pushpredict_core.modelfile import read_model
+from pushpredict_core.push import STILL_S, StraightPush, planned_finger_path
 from pushpredict_core.shapes import Box
 from pushpredict_data.bags import write_episodes
+from pushpredict_data.dataset import dataset_files, read_dataset
 from pushpredict_ros import common as C
 from pushpredict_ros.arm_driver import ArmDriver
 from pushpredict_ros.backends import backend_class, make_backend, register_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Trajectory
 from pushpredict_ros.backends.fake import FakeBackend
 from pushpredict_ros.clients import SuiteClient, default_push
-from pushpredict_ros.conversions import (
-    STILL_S,
-    StraightPush,
-    episode_from_msg,
-    episode_msg,
-    planned_finger_path,
-)
-from pushpredict_ros.recorder import Recorder, _Stream, cut_episode, dataset_files, read_dataset
+from pushpredict_ros.conversions import episode_from_msg, episode_msg
+from pushpredict_ros.recorder import Recorder, _Stream, cut_episode
 from pushpredict_ros.replay import replay
 from pushpredict_ros.trainer import Trainer, parse_settings
 
@@ -404,7 +400,12 @@ def test_cut_episode_resamples_exactly_and_checks_coverage() -> None:
     s = _Stream(maxlen=3)
     for t in (1.0, 1.0, 0.5, 2.0, 3.0, 4.0):
         s.add(t, np.zeros(7))
-    assert list(s.stamps) == [2.0, 3.0, 4.0]
+    assert list(s.stamps) == [2.0, 3.0, 4.0] and s.restarts == 0
+    # a publisher restarted with an earlier clock (a fake arm whose simulated clock ran ahead):
+    # its samples replace the old ones instead of being dropped as out of order
+    for t in (3.5, 1.5, 1.6):
+        s.add(t, np.ones(7))
+    assert list(s.stamps) == [1.5, 1.6] and s.restarts == 1
 
 
 def test_recorder_waits_for_poses_repaired_after_a_heartbeat(rclpy_context: Context, tmp_path: Path) -> None:
@@ -564,7 +565,7 @@ def test_trainer_trains_at_start_on_new_episodes_and_on_request(
             {"predictors": ["attached"], "settings": '{"attached": {"colour": 1}}'},
             r"unknown setting\(s\) \['colour'\]",
         ),
-        ({"retrain_every": 0}, "retrain_every and min_episodes: must be >= 1"),
+        ({"retrain_every": 0}, r"parameter retrain_every: must be a whole number in \[1, "),
     ],
 )
 def test_trainer_rejects_bad_parameters(

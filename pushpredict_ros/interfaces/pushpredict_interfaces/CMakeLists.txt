@@ -54,10 +54,12 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PushEpisode.msg"
   "msg/Prediction.msg"
   "srv/PredictPush.srv"
+  "srv/PredictPushes.srv"
   "srv/ListModels.srv"
   "srv/LoadModel.srv"
   "srv/Retrain.srv"
   "action/ExecutePush.action"
+  "action/PushToGoal.action"
   DEPENDENCIES ${_interface_deps}
 )
 

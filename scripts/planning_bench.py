@@ -1,0 +1,188 @@
+"""Push planning on the simulated rig (issue 17): random goals, closed loop over pushes, per planner model.
+
+    .venv/bin/python scripts/planning_bench.py --model out/accuracy/models/default-LBC.npz \\
+        --train out/accuracy/default-train.mcap [--goals 30] [--budget 8] [--candidates 64] [--out out/planning]
+
+For each goal the box starts at the rig's nominal pose (yaw drawn in +-45 deg), the goal lies
+5-20 cm away in a random direction in front of the object's pushed face (a cone of +-60 deg
+around its body +x axis) with a yaw change of up to 60 deg (the goal's yaw counts only for
+the yaw tolerance).  Each planner model plans pushes along body +x (+-50 deg, the directions
+the rig's training pushes cover); every chosen push is executed by PyBullet with the world's
+true box physics (the reality), the pose after it observed exactly.  Rows: the learned model
+(``--model``), ``physics`` (tuned on ``--train``), and ``random`` (a random push of the same
+family, the floor).  Prints success within 2 cm / 10 deg, mean pushes, mean final error and the
+median planning time per push; writes ``<out>/planning.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pushpredict_core.modelfile import load_model  # noqa: E402
+from pushpredict_core.planner import Goal, PlannedPush, PlannerSettings, pose_error, push_to_goal  # noqa: E402
+from pushpredict_core.predictors.base import make_predictor  # noqa: E402
+from pushpredict_data.bags import read_all  # noqa: E402
+from pushpredict_data.plugins import load_plugins  # noqa: E402
+
+
+class RandomPlanner:
+    """The floor: a rollout that predicts a random final pose, so the 'best' candidate is random."""
+
+    name = "random"
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def rollout(self, fp, fq, op, oq, *, rng=None):  # type: ignore[no-untyped-def]
+        n, t1, _ = fp.shape
+        pos = np.repeat(op[:, None, :], t1, axis=1).copy()
+        pos[:, -1, :2] += self.rng.normal(0, 1.0, (n, 2))
+        return pos, np.repeat(oq[:, None, :], t1, axis=1).copy(), np.ones((n, t1))
+
+
+def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Path) -> None:
+    """Top view of a few closed-loop sequences: the box after each push (observed, solid), the model's
+    prediction for that push (dashed), the finger lines and the goal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pushpredict_core.features import qrot
+
+    half = np.array(shape.size[:2]) / 2.0
+    corners = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [-1, -1, 0]], float) * [*half, 0]
+
+    def outline(ax: Any, pose: list[float], **kw: Any) -> None:
+        p, q = np.array(pose[:3]), np.array(pose[3:])
+        c = qrot(np.broadcast_to(q, (5, 4)), corners) + p
+        ax.plot(c[:, 0], c[:, 1], **kw)
+
+    fig, axes = plt.subplots(1, len(goals), figsize=(4.2 * len(goals), 4.2), squeeze=False)
+    for ax, g in zip(axes[0], goals, strict=False):
+        q0 = [0.0, 0.0, np.sin(g["start_yaw"] / 2), np.cos(g["start_yaw"] / 2)]
+        outline(ax, [xy0[0], xy0[1], z0, *q0], color="0.5", lw=1.5)
+        for k, (obs, pred, (a, b)) in enumerate(zip(g["observed"], g["predicted"], g["pushes_xy"], strict=True)):
+            col = plt.cm.viridis(k / max(len(g["observed"]) - 1, 1))
+            outline(ax, pred, color=col, lw=1.0, ls="--")
+            outline(ax, obs, color=col, lw=1.8)
+            ax.annotate("", xy=b, xytext=a, arrowprops={"arrowstyle": "->", "color": col, "lw": 1.0})
+        ax.plot(g["goal"][0], g["goal"][1], "r*", ms=12)
+        ax.add_patch(plt.Circle(g["goal"][:2], 0.02, color="r", fill=False, lw=0.8))
+        ax.set_aspect("equal")
+        ax.set_title(f"{'reached' if g['success'] else 'not reached'}: {g['pushes']} pushes, "
+                     f"{100 * g['e_pos']:.1f} cm", fontsize=9)
+        ax.set_xlabel("x (m)")
+    axes[0][0].set_ylabel("y (m)")
+    fig.suptitle("push to goal: box after each push (solid: observed, dashed: predicted), finger lines, goal (red)",
+                 fontsize=9)
+    fig.tight_layout()
+    tmp = path.with_name(".planning.png.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--train", required=True, help="training bag for the physics baseline's tuning")
+    ap.add_argument("--goals", type=int, default=30)
+    ap.add_argument("--budget", type=int, default=8)
+    ap.add_argument("--candidates", type=int, default=64)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only", nargs="*", help="rows to run: learned physics random")
+    ap.add_argument("--out", default="out/planning")
+    args = ap.parse_args()
+    if not (1 <= args.goals <= 1000 and 1 <= args.budget <= 100 and 4 <= args.candidates <= 4096):
+        print("planning_bench: --goals in [1, 1000], --budget in [1, 100], --candidates in [4, 4096]", file=sys.stderr)
+        return 2
+    load_plugins()
+    from rig_sim.replay import replay
+    from rig_sim.world import load_world
+
+    world = load_world()
+    box = world.object("box")
+    model, _meta = load_model(args.model)
+    shape = model.shape_
+    radius = float(model.finger_radius)
+    rows: dict[str, Any] = {"learned": model}
+    if not args.only or "physics" in args.only:
+        rows["physics"] = make_predictor("physics").fit(read_all([Path(args.train)]))
+    rows["random"] = RandomPlanner(args.seed)
+    if args.only:
+        rows = {k: v for k, v in rows.items() if k in args.only}
+    settings = PlannerSettings(candidates=args.candidates, iterations=2, cone_deg=100.0, axis_deg=0.0,
+                               axis_in_object=True, seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    z0 = 0.5 * float(shape.size[2]) if hasattr(shape, "size") else 0.075
+    goals = []
+    for _ in range(args.goals):
+        yaw0 = rng.uniform(-np.pi / 4, np.pi / 4)
+        d, a = rng.uniform(0.05, 0.20), yaw0 + rng.uniform(-np.pi / 3, np.pi / 3)
+        x0, y0 = world.protocol.object_xy
+        yaw = yaw0 + rng.uniform(-np.pi / 3, np.pi / 3)
+        goals.append((yaw0, Goal(x=x0 + d * np.cos(a), y=y0 + d * np.sin(a), yaw=yaw, tol_pos=0.02,
+                                 tol_yaw=np.radians(10.0))))
+    results: dict[str, Any] = {}
+    for name, predictor in rows.items():
+        per = []
+        for yaw0, goal in tqdm(goals, desc=f"plan {name}", unit="goal"):
+            x0, y0 = world.protocol.object_xy
+            state = {"p": np.array([x0, y0, z0]), "q": np.array([0.0, 0.0, np.sin(yaw0 / 2), np.cos(yaw0 / 2)])}
+
+            def observe(state: dict[str, np.ndarray] = state) -> tuple[np.ndarray, np.ndarray]:
+                return state["p"].copy(), state["q"].copy()
+
+            def execute(plan: PlannedPush, state: dict[str, np.ndarray] = state) -> None:
+                pos, quat = replay(shape, plan.finger, state["p"], state["q"], box.physics, world=world, settle=False)
+                state["p"], state["q"] = pos[-1], quat[-1]
+
+            ep = push_to_goal(predictor, shape, observe, execute, goal, finger_radius=radius, budget=args.budget,
+                              settings=settings, rng=rng)
+            e_pos, e_yaw = pose_error(state["p"], state["q"], goal)
+            per.append({"success": ep.success, "pushes": ep.pushes, "e_pos": float(e_pos),
+                        "e_yaw_deg": float(np.degrees(e_yaw)), "plan_s": [p.seconds for p in ep.plans],
+                        "reason": ep.reason,
+                        "goal": [goal.x, goal.y, goal.yaw], "start_yaw": yaw0,
+                        "pushes_xy": [[p.start[:2].tolist(), p.end[:2].tolist()] for p in ep.plans],
+                        "predicted": [[*p.predicted_pos[-1].tolist(), *p.predicted_quat[-1].tolist()]
+                                      for p in ep.plans],
+                        "observed": [[*o[0].tolist(), *o[1].tolist()] for o in ep.observed]})
+        times = [t for r in per for t in r["plan_s"]]
+        results[name] = {
+            "success": float(np.mean([r["success"] for r in per])),
+            "pushes": float(np.mean([r["pushes"] for r in per])),
+            "final_e_pos_m": float(np.median([r["e_pos"] for r in per])),
+            "median_plan_s": float(np.median(times)) if times else 0.0,
+            "per_goal": per,
+        }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / ".planning.json.tmp"
+    tmp.write_text(json.dumps({"goals": args.goals, "budget": args.budget, "candidates": args.candidates,
+                               "seed": args.seed, "results": results}, indent=1))
+    tmp.replace(out / "planning.json")
+    if "learned" in results:
+        plot(results["learned"]["per_goal"][:3], shape, world.protocol.object_xy, z0, out / "planning.png")
+        print(f"picture: {out / 'planning.png'}")
+    print("| planner model | success (2 cm, 10 deg) | mean pushes | median final error | median planning s per push |")
+    print("|---|---|---|---|---|")
+    for name, r in results.items():
+        print(f"| {name} | {100 * r['success']:.0f} % ({args.goals} goals) | {r['pushes']:.2f} | "
+              f"{100 * r['final_e_pos_m']:.1f} cm | {r['median_plan_s']:.2f} s |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
