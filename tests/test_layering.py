@@ -66,10 +66,6 @@ ROS_ALLOWED = frozenset({"pushpredict_ros", "pushpredict"})
 #: Circles of imports that exist today inside files other work is changing; each
 #: entry names its way out.  A circle not listed here fails the test.
 KNOWN_CYCLES: frozenset[frozenset[str]] = frozenset({
-    # issue 18: step_loop moves into predictors/base.py, ending base <-> rollout.
-    frozenset({"pushpredict_core.predictors.base", "pushpredict_core.rollout"}),
-    # issue 18: experiments/runner.py splits into data, cells, selection and a thin runner.
-    frozenset({"pushpredict.experiments.report", "pushpredict.experiments.runner"}),
 })
 
 

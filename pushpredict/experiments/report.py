@@ -325,7 +325,7 @@ def _plots(
 
 
 def _filmstrip(out: Path, exp: Experiment, cells: Sequence[Mapping[str, Any]], plots: Any) -> Path | None:
-    from pushpredict.experiments.runner import load
+    from pushpredict.experiments.episodes import load
 
     wanted = ["KDEF-GA quat", "KDEF-GAE quat", "LWPR-G euler", "physics", "static"]
     kept = [c for c in cells if c.get("prediction") and c["label"] in wanted]

@@ -23,10 +23,11 @@ from typing import Any
 import numpy as np
 
 from pushpredict.evaluation import data_finger_radius, ground_truth_of, push_scores, rollout_episodes
+from pushpredict.experiments.episodes import load, select_refs
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, fold_count
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
-from pushpredict_data.bags import read_episodes, write_episodes
+from pushpredict_data.bags import write_episodes
 
 SHIPPED_MIT = Path(__file__).resolve().parents[2] / "bags" / "mit-abs-sample.mcap"
 N_POINTS = 200
@@ -57,25 +58,6 @@ def ensure_dataset(spec: DataSpec, cache: Path, jobs: int = 1, progress: bool = 
     )
     write_episodes(path, eps)
     return path
-
-
-_EP_CACHE: dict[str, list[Episode]] = {}
-
-
-def load(path: str | Path) -> list[Episode]:
-    """Episodes of a bag, memoised per process (workers reuse them across cells)."""
-    key = str(path)
-    if key not in _EP_CACHE:
-        _EP_CACHE[key] = read_episodes(path)
-    return _EP_CACHE[key]
-
-
-def select_refs(refs: Sequence[tuple[str, Sequence[int]]]) -> list[Episode]:
-    out: list[Episode] = []
-    for path, idx in refs:
-        eps = load(path)
-        out.extend(eps[i] for i in idx)
-    return out
 
 
 # ---------------------------------------------------------------- predictors

@@ -36,7 +36,7 @@ import importlib
 import inspect
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,6 +45,7 @@ from pushpredict_core.episode import Episode, check_episode
 from pushpredict_core.errors import NotFittedError, ValidationError
 from pushpredict_core.features import Pose
 from pushpredict_core.shapes import Shape, shape_from_dict
+from pushpredict_core.transforms import canonical_quat
 
 FloatArray = NDArray[np.float64]
 
@@ -54,6 +55,74 @@ PLUGIN_MODULES: list[str] = ["pushpredict_core.predictors.lwpr"]
 _loaded = False
 
 P = TypeVar("P", bound="Predictor")
+
+
+class Stepper(Protocol):
+    """Anything with a predictor's ``step``: a predictor, or a wrapper drawing samples from one."""
+
+    def step(self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator
+             ) -> tuple[Pose, FloatArray]: ...
+
+
+def check_rollout_inputs(
+    finger_pos: ArrayLike, finger_quat: ArrayLike, object_pos0: ArrayLike, object_quat0: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Validate rollout inputs; single pushes ``(T+1, 3)`` / ``(3,)`` are promoted to ``K = 1``."""
+    fp = np.asarray(finger_pos, dtype=np.float64)
+    fq = np.asarray(finger_quat, dtype=np.float64)
+    op = np.asarray(object_pos0, dtype=np.float64)
+    oq = np.asarray(object_quat0, dtype=np.float64)
+    if fp.ndim == 2:
+        fp, fq, op, oq = fp[None], fq[None] if fq.ndim == 2 else fq, np.atleast_2d(op), np.atleast_2d(oq)
+    if fp.ndim != 3 or fp.shape[-1] != 3:
+        raise ValidationError(f"finger_pos: expected shape (K, T+1, 3), got {fp.shape}")
+    if fq.shape != (*fp.shape[:2], 4):
+        raise ValidationError(f"finger_quat: expected shape {(*fp.shape[:2], 4)}, got {fq.shape}")
+    if fp.shape[1] < 2:
+        raise ValidationError(
+            f"finger trajectory: need at least 2 poses (T >= 1 steps), got {fp.shape[1]}"
+        )
+    k = fp.shape[0]
+    if op.shape != (k, 3):
+        raise ValidationError(f"object_pos0: expected shape ({k}, 3), got {op.shape}")
+    if oq.shape != (k, 4):
+        raise ValidationError(f"object_quat0: expected shape ({k}, 4), got {oq.shape}")
+    for name, a in (("finger_pos", fp), ("finger_quat", fq), ("object_pos0", op), ("object_quat0", oq)):
+        if not np.all(np.isfinite(a)):
+            raise ValidationError(f"{name}: contains NaN or inf")
+    for name, q in (("finger_quat", fq), ("object_quat0", oq)):
+        n = np.linalg.norm(q, axis=-1)
+        if np.any(np.abs(n - 1.0) > 1e-4):
+            worst = n.ravel()[np.argmax(np.abs(n - 1).ravel())]
+            raise ValidationError(f"{name}: not unit quaternions (norm {worst:.6g})")
+    fq = fq / np.linalg.norm(fq, axis=-1, keepdims=True)
+    oq = oq / np.linalg.norm(oq, axis=-1, keepdims=True)
+    return fp, fq, op, oq
+
+
+def step_loop(
+    model: Stepper,
+    finger_pos: FloatArray,
+    finger_quat: FloatArray,
+    object_pos0: FloatArray,
+    object_quat0: FloatArray,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Iterate ``model.step`` over ``t = 0..T-1`` for validated inputs (see :func:`rollout`)."""
+    k, t1 = finger_pos.shape[:2]
+    pos = np.empty((k, t1, 3))
+    quat = np.empty((k, t1, 4))
+    conf = np.empty((k, t1))
+    pos[:, 0], quat[:, 0], conf[:, 0] = object_pos0, canonical_quat(object_quat0), 1.0
+    obj = Pose(pos[:, 0].copy(), quat[:, 0].copy())
+    for t in range(t1 - 1):
+        finger = Pose(finger_pos[:, t], finger_quat[:, t])
+        finger_next = Pose(finger_pos[:, t + 1], finger_quat[:, t + 1])
+        nxt, c = model.step(finger, finger_next, obj, rng)
+        q = nxt.q / np.linalg.norm(nxt.q, axis=-1, keepdims=True)
+        obj = Pose(nxt.p, canonical_quat(q))
+        pos[:, t + 1], quat[:, t + 1], conf[:, t + 1] = obj.p, obj.q, c
+    return pos, quat, conf
 
 
 def register(cls: type[P]) -> type[P]:
@@ -262,8 +331,6 @@ class Predictor(ABC):
         rng: np.random.Generator | int | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Open-loop prediction of ``K`` pushes; see :func:`pushpredict_core.rollout.rollout`."""
-        from pushpredict_core.rollout import check_rollout_inputs, step_loop
-
         self._require_fit()
         fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
         return step_loop(self, fp, fq, op, oq, np.random.default_rng(rng))
