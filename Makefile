@@ -38,8 +38,11 @@ include docs/dev/makefile-ros.mk
 
 setup: $(STAMPS)/install $(ROS_IFACE_STAMP)
 
+# two workers (CI has 2 cores; many tests wait on subprocesses and ROS); a file's tests stay on one
+# worker, so module fixtures (the smoke experiment run) are built once; each worker is its own
+# process, hence its own per-run ROS_DOMAIN_ID (tests/pushpredict_ros/conftest.py)
 test: setup
-	$(BIN)/python -m pytest -q -x --durations=15 tests
+	$(BIN)/python -m pytest -q -x -n 2 --dist loadfile --durations=15 tests
 
 lint: setup
 	$(BIN)/ruff check pushpredict pushpredict_core pushpredict_data pushpredict_ros rig_sim tests bench

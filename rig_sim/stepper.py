@@ -32,7 +32,6 @@ from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.shapes import Shape
-from rig_sim.scene import Rig
 from rig_sim.world import ObjectPhysics, WorldConfig, load_world
 
 FloatArray = NDArray[np.float64]
@@ -84,6 +83,8 @@ class StepEngine:
         self.n_sub = substeps(rate_hz, self.world)
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
+        from rig_sim.scene import Rig  # PyBullet starts only when an engine is made (no banner on import)
+
         self.rig = Rig(shape, physics, world=self.world, mode="finger")
         self.physics = physics
         body = self.rig.obj
