@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import qrot
 from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S, finger_profile
+from pushpredict_core.rollout import sampled_rollouts
 from pushpredict_core.shapes import Shape
 from pushpredict_core.trace import trace_contacts
 
@@ -318,8 +319,6 @@ def plan_push(
 def _spread(predictor: Any, paths: FloatArray, fq: FloatArray, p0: FloatArray, q0: FloatArray, k: int,
             rng: np.random.Generator) -> FloatArray:
     """Final-position spread ``(N,)`` (m, RMS distance to the mean) of ``k`` sampled rollouts per candidate."""
-    from pushpredict_core.rollout import sampled_rollouts  # the sampled rollouts of the batch service
-
     pos, _quat, _conf = sampled_rollouts(predictor, paths, fq, p0, q0, k, rng=rng)  # (N, k, T+1, 3)
     fin = pos[:, :, -1, :2]
     out: FloatArray = np.sqrt(((fin - fin.mean(axis=1, keepdims=True)) ** 2).sum(-1).mean(axis=1))

@@ -409,34 +409,16 @@ class SuiteClient:
         )
         if not handle.accepted:
             raise CallError("push_to_goal: goal rejected by the planner")
-        if cancel is None:
+        finished = threading.Event()
+        if cancel is not None:
+            def watch() -> None:  # send the cancel request once ``cancel`` is set, unless the goal ended
+                while not finished.is_set():
+                    if cancel.wait(0.05):
+                        self._in_executor(handle.cancel_goal_async, 10.0, "push_to_goal (cancel)")
+                        return
+
+            threading.Thread(target=watch, name="push-to-goal-cancel", daemon=True).start()
+        try:
             return self._in_executor(handle.get_result_async, timeout, "push_to_goal").result, feedback
-        done = self._in_executor(lambda: _ready(handle.get_result_async()), 10.0, "push_to_goal (result)")
-        deadline = time.monotonic() + timeout
-        sent = False
-        while not done.done():
-            if time.monotonic() > deadline:
-                raise CallError(f"push_to_goal: no answer within {timeout:g} s")
-            if cancel.is_set() and not sent:
-                self._in_executor(handle.cancel_goal_async, 10.0, "push_to_goal (cancel)")
-                sent = True
-            time.sleep(0.05)
-        return done.result().result, feedback
-
-
-async def _ready(future: Any) -> Any:
-    """Wrap a future so that :meth:`SuiteClient._in_executor` returns it at once (not its result)."""
-    return _Box(future)
-
-
-class _Box:
-    """Holds a future: ``done()`` and ``result()`` pass through."""
-
-    def __init__(self, future: Any) -> None:
-        self.future = future
-
-    def done(self) -> bool:
-        return bool(self.future.done())
-
-    def result(self) -> Any:
-        return self.future.result()
+        finally:
+            finished.set()

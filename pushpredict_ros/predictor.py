@@ -623,16 +623,8 @@ class PredictorNode(Node):
                 q.object_quat,
                 rng=np.random.default_rng(self.seed),
             )
-        except PushPredictError as exc:
-            resp.success, resp.message = False, str(exc)
-            resp.compute_time = time.perf_counter() - t_start
-            return resp
         except Exception as exc:  # a request never stops the node
-            self.get_logger().error(f"predict_push: {type(exc).__name__}: {exc}")
-            resp.success = False
-            resp.message = f"internal error: {type(exc).__name__}: {str(exc)[:200]}"
-            resp.compute_time = time.perf_counter() - t_start
-            return resp
+            return self._refused(resp, exc, "predict_push", t_start)
         pos, quat, conf = pos[0], quat[0], conf[0]
         stamps = q.t0 + np.arange(pos.shape[0]) / self.rate
         resp.predicted_path = path_msg(pos, quat, stamps)
@@ -647,6 +639,17 @@ class PredictorNode(Node):
             self._publish(resp, model, q, pos, quat, what)
         except Exception as exc:  # the answer stands even if publishing fails
             self.get_logger().error(f"publishing the prediction: {type(exc).__name__}: {exc}")
+        return resp
+
+    def _refused(self, resp: Any, exc: Exception, what: str, t_start: float) -> Any:
+        """``resp`` as a refusal: a bad request's reason, or ``internal error: ...`` (logged)."""
+        if isinstance(exc, PushPredictError):
+            resp.message = str(exc)
+        else:
+            self.get_logger().error(f"{what}: {type(exc).__name__}: {exc}")
+            resp.message = f"internal error: {type(exc).__name__}: {str(exc)[:200]}"
+        resp.success = False
+        resp.compute_time = time.perf_counter() - t_start
         return resp
 
     def _on_predict_many(
@@ -674,16 +677,8 @@ class PredictorNode(Node):
                     pstd, rstd = spread(sp, sq)
                 else:
                     note = f"; {model.name} has no conditional density: no spread"
-        except PushPredictError as exc:
-            resp.success, resp.message = False, str(exc)
-            resp.compute_time = time.perf_counter() - t_start
-            return resp
         except Exception as exc:  # a request never stops the node
-            self.get_logger().error(f"predict_pushes: {type(exc).__name__}: {exc}")
-            resp.success = False
-            resp.message = f"internal error: {type(exc).__name__}: {str(exc)[:200]}"
-            resp.compute_time = time.perf_counter() - t_start
-            return resp
+            return self._refused(resp, exc, "predict_pushes", t_start)
         steps = pos.shape[1]
         stamps = q.t0 + np.arange(steps) / self.rate
         resp.predicted_paths = [path_msg(pos[i], quat[i], stamps) for i in range(n)]

@@ -19,7 +19,7 @@ from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
@@ -27,7 +27,6 @@ from pushpredict_core.features import Pose
 from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.base import Predictor, register
 from pushpredict_core.push import RECORD_HZ
-from pushpredict_core.rollout import check_rollout_inputs
 from rig_sim.replay import replay
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, WorldConfig, load_world
 
@@ -205,18 +204,10 @@ class PhysicsPredictor(Predictor):
         self.grid_size_ = len(scores)
 
     # ------------------------------------------------------------ prediction
-    def rollout(
-        self,
-        finger_pos: ArrayLike,
-        finger_quat: ArrayLike,
-        object_pos0: ArrayLike,
-        object_quat0: ArrayLike,
-        *,
-        rng: np.random.Generator | int | None = None,
+    def _rollout(
+        self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Replay each planned finger trajectory in the tuned nominal rig (deterministic)."""
-        self._require_fit()
-        fp, _fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
         k, t1 = fp.shape[:2]
         pos, quat = np.empty((k, t1, 3)), np.empty((k, t1, 4))
         phys = self._nominal(self.object_id_, self.tuned_)

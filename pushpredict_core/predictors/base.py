@@ -14,8 +14,9 @@ Interface (what the CLI, the model files and the ROS nodes rely on):
 - ``step(finger, finger_next, obj, rng) -> (next object poses, confidence)``
   for ``K`` independent queries (:class:`~pushpredict_core.features.Pose` batches);
 - ``rollout(finger_pos, finger_quat, object_pos0, object_quat0, *, rng)``
-  predicts whole pushes open loop (default: iterate ``step``; a predictor with
-  its own internal state, e.g. a physics engine, overrides it);
+  predicts whole pushes open loop: it checks the inputs and calls the hook
+  ``_rollout`` (default: iterate ``step``; a predictor with its own internal
+  state, e.g. a physics engine, overrides the hook);
 - ``get_state() -> (arrays, meta)`` (numpy arrays, JSON-ready dict) and the
   class method ``from_state(arrays, meta)``; the base class stores the
   settings, object id and shape, subclasses add theirs via ``_get_state`` /
@@ -330,10 +331,19 @@ class Predictor(ABC):
         *,
         rng: np.random.Generator | int | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Open-loop prediction of ``K`` pushes; see :func:`pushpredict_core.rollout.rollout`."""
+        """Open-loop prediction of ``K`` pushes; see :func:`pushpredict_core.rollout.rollout`.
+
+        Checks the model and the inputs once, then :meth:`_rollout` predicts."""
         self._require_fit()
         fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
-        return step_loop(self, fp, fq, op, oq, np.random.default_rng(rng))
+        return self._rollout(fp, fq, op, oq, np.random.default_rng(rng))
+
+    def _rollout(
+        self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Rollouts of validated inputs (``(K, T+1, .)`` finger path, ``(K, .)`` start poses): iterate
+        :meth:`step`; a predictor with its own internal state (an engine) overrides this."""
+        return step_loop(self, fp, fq, op, oq, rng)
 
     # ------------------------------------------------------------ state
     def get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:

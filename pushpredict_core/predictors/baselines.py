@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import DEFAULT_FINGER_RADIUS, Pose, compose, inverse, qrot
@@ -72,20 +72,10 @@ class AttachedPredictor(Predictor):
         self._require_fit()
         return self._follow(finger, finger_next, obj, self.touching(finger, obj)), np.ones(obj.p.shape[0])
 
-    def rollout(
-        self,
-        finger_pos: ArrayLike,
-        finger_quat: ArrayLike,
-        object_pos0: ArrayLike,
-        object_quat0: ArrayLike,
-        *,
-        rng: np.random.Generator | int | None = None,
+    def _rollout(
+        self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """As :func:`pushpredict_core.rollout.rollout`; contact is sticky once made."""
-        from pushpredict_core.rollout import check_rollout_inputs
-
-        self._require_fit()
-        fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
         k, t1 = fp.shape[:2]
         pos = np.empty((k, t1, 3))
         quat = np.empty((k, t1, 4))

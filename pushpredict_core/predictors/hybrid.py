@@ -41,7 +41,7 @@ from contextlib import contextmanager
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from pushpredict_core import bandwidths as _bandwidths
 from pushpredict_core.contact import resolve_finger
@@ -260,21 +260,11 @@ class ResidualKernel(_KernelPredictor):
         with self._at(obj, proposal):
             return super().sample(finger, finger_next, proposal, n, rng)
 
-    def rollout(
-        self,
-        finger_pos: ArrayLike,
-        finger_quat: ArrayLike,
-        object_pos0: ArrayLike,
-        object_quat0: ArrayLike,
-        *,
-        rng: np.random.Generator | int | None = None,
+    def _rollout(
+        self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Open-loop rollouts by the engine, every step corrected (see :class:`Engine`)."""
-        from pushpredict_core.rollout import check_rollout_inputs
-
-        self._require_fit()
-        fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
-        return self._engine().rollout(self, fp, fq, op, oq, np.random.default_rng(rng))
+        return self._engine().rollout(self, fp, fq, op, oq, rng)
 
     # ------------------------------------------------------------ state
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
