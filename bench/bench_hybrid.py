@@ -28,7 +28,6 @@ import numpy as np
 
 from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.base import make_predictor
-from pushpredict_data.plugins import load_plugins
 from rig_sim.dataset import simulate_pushes
 
 QUICK = {"m_max": 50, "population": 16, "generations": 10}
@@ -46,7 +45,6 @@ def main() -> None:
     args = ap.parse_args()
     if not (2 <= args.test + 1 <= args.pushes and args.repeat >= 1):
         raise SystemExit("bench_hybrid: need 1 <= --test < --pushes and --repeat >= 1")
-    load_plugins()
     t0 = time.perf_counter()
     eps = simulate_pushes("box", "forward", args.pushes, args.seed, engine=args.engine)
     print(f"data: {args.pushes} box pushes, {args.engine} world, seed {args.seed} ({time.perf_counter() - t0:.0f} s)")

@@ -294,7 +294,7 @@ def plan_push(
         op, oq = np.broadcast_to(p0, (n, 3)).copy(), np.broadcast_to(q0, (n, 4)).copy()
         pos, quat, _conf = predictor.rollout(paths, fq, op, oq, rng=gen)
         cost = _candidate_cost(pos[:, -1], quat[:, -1], goal, st)
-        if st.spread_weight > 0 and hasattr(predictor, "sample_step"):
+        if st.spread_weight > 0 and getattr(predictor, "samples", False):
             cost = cost + st.spread_weight * _spread(predictor, paths, fq, op, oq, st.samples, gen)
         cost = np.where(ok, cost, np.inf)
         evaluated += n

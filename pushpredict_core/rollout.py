@@ -67,7 +67,7 @@ def sampled_rollouts(
     the prediction.  Inputs as :func:`rollout`; returns positions ``(K, S, T+1, 3)``, quaternions
     ``(K, S, T+1, 4)`` and confidences ``(K, S, T+1)``.  Predictors without ``sample_step`` raise.
     """
-    if not hasattr(model, "sample_step"):
+    if not getattr(model, "samples", False):
         raise ValidationError(f"{model.name}: has no conditional density to sample rollouts from")
     if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
         raise ValidationError(f"n_samples: must be a positive integer, got {n_samples!r}")

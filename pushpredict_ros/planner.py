@@ -34,7 +34,6 @@ from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.planner import Goal, PlannedPush, PlannerSettings, plan_push, pose_error, reached
 from pushpredict_core.predictors.base import Predictor
 from pushpredict_core.push import RECORD_HZ
-from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.clients import CallError, SuiteClient
 from pushpredict_ros.conversions import pose_msg
@@ -48,7 +47,6 @@ class PlannerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("planner")
-        load_plugins()
         d = C.declarer(self)
         d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
         d("model", "", "model generation folder or file to plan with ('' = newest in model_dir)")

@@ -65,7 +65,6 @@ from pushpredict_core.predictors.base import Predictor, get_predictor_class
 from pushpredict_core.push import RECORD_HZ, STILL_S, planned_finger_path
 from pushpredict_core.rollout import sampled_rollouts, spread
 from pushpredict_core.shapes import Shape, default_shape, shape_from_dict
-from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import (
     candidate_markers,
@@ -153,10 +152,6 @@ class PredictorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("predictor", **kwargs)
-        try:
-            load_plugins()  # the physics predictor (rig_sim, needs pybullet)
-        except ImportError:
-            pass
         d = C.declarer(self)
         d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
         d("model", "", "model to load at start ('' = newest in model_dir)")
@@ -669,7 +664,7 @@ class PredictorNode(Node):
             )
             pstd = rstd = None
             if q.samples > 0:
-                if hasattr(model, "sample_step"):
+                if getattr(model, "samples", False):
                     sp, sq, _sc = sampled_rollouts(
                         model, q.finger_pos, q.finger_quat, op, oq, q.samples,
                         rng=np.random.default_rng(self.seed + 1),

@@ -38,7 +38,6 @@ from pushpredict_core.predictors import available_predictors, make_predictor
 from pushpredict_core.predictors.base import Predictor
 from pushpredict_data.bags import read_episodes
 from pushpredict_data.dataset import dataset_files
-from pushpredict_data.plugins import load_plugins
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import episode_from_msg
 from pushpredict_ros.model_store import (
@@ -113,10 +112,6 @@ class Trainer(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("trainer", **kwargs)
-        try:
-            load_plugins()  # the physics predictor (rig_sim, needs pybullet)
-        except ImportError:
-            pass
         self.config = declare_config(self, TrainerConfig)
         cfg = self.config
         self.predictors = [n for n in cfg.predictors if n]

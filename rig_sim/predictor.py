@@ -115,6 +115,7 @@ class PhysicsPredictor(Predictor):
 
     name = "physics"
     params = ()
+    family = "engine"
 
     def __init__(
         self,

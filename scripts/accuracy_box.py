@@ -35,7 +35,6 @@ from pushpredict.evaluation import push_scores, rollout_episodes  # noqa: E402
 from pushpredict_core import diagnostics as dg  # noqa: E402
 from pushpredict_core.predictors.base import make_predictor  # noqa: E402
 from pushpredict_data.bags import read_all  # noqa: E402
-from pushpredict_data.plugins import load_plugins  # noqa: E402
 
 CLEAN_WORLD = """noise: {model: none}
 objects:
@@ -77,7 +76,6 @@ def main() -> int:
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    load_plugins()
     clean = out / "clean.yaml"
     clean.write_text(CLEAN_WORLD)
     results: dict[str, Any] = {}

@@ -27,7 +27,6 @@ import numpy as np
 from pushpredict.evaluation import data_finger_radius, push_scores, rollout_episodes
 from pushpredict_core.predictors.base import make_predictor
 from pushpredict_data.bags import read_episodes
-from pushpredict_data.plugins import load_plugins
 
 KERNEL = {"param": "quat", "m_max": 50, "population": 16, "generations": 10, "bandwidths": "learned",
           "contact_constraint": True}
@@ -58,7 +57,6 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/hybrid-mit.json")
     args = ap.parse_args()
-    load_plugins()
     eps = read_episodes(args.bag)
     shapes = sorted({e.object_id for e in eps})
     vs = variants(args.budget)

@@ -32,7 +32,6 @@ from pushpredict_core.modelfile import load_model  # noqa: E402
 from pushpredict_core.planner import Goal, PlannedPush, PlannerSettings, pose_error, push_to_goal  # noqa: E402
 from pushpredict_core.predictors.base import make_predictor  # noqa: E402
 from pushpredict_data.bags import read_all  # noqa: E402
-from pushpredict_data.plugins import load_plugins  # noqa: E402
 
 
 class RandomPlanner:
@@ -107,7 +106,6 @@ def main() -> int:
     if not (1 <= args.goals <= 1000 and 1 <= args.budget <= 100 and 4 <= args.candidates <= 4096):
         print("planning_bench: --goals in [1, 1000], --budget in [1, 100], --candidates in [4, 4096]", file=sys.stderr)
         return 2
-    load_plugins()
     from rig_sim.replay import replay
     from rig_sim.world import load_world
 

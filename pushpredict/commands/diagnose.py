@@ -33,7 +33,6 @@ from pushpredict_core.features import DEFAULT_FINGER_RADIUS
 from pushpredict_core.modelfile import load_model
 from pushpredict_core.predictors.base import make_predictor
 from pushpredict_data.bags import read_all
-from pushpredict_data.plugins import load_plugins
 
 MAX_STEPS_LIMIT = 100_000
 
@@ -64,10 +63,6 @@ def run_diagnose(args: argparse.Namespace) -> int:
         raise ValidationError(f"--steps: must be in [1, {MAX_STEPS_LIMIT}], got {args.steps}")
     if not (math.isfinite(args.split) and 0.0 < args.split <= 1.0):
         raise ValidationError(f"--split: must be in (0, 1] m, got {args.split}")
-    try:
-        load_plugins()
-    except ImportError:
-        pass
     model, _meta = load_model(args.model)
     episodes = read_all([args.data])
     if not args.allow_other_object:

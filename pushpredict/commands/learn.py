@@ -33,14 +33,9 @@ from pushpredict_core.modelfile import episodes_digest, load_model, save_model
 from pushpredict_core.predictors.base import Predictor, available_predictors, get_predictor_class, make_predictor
 from pushpredict_data.bags import read_all
 from pushpredict_data.outputs import check_model_output, sigterm_as_interrupt
-from pushpredict_data.plugins import load_plugins
 
 
 def register(sub: Any) -> None:
-    try:
-        load_plugins()  # the physics baseline (needs pybullet, the `sim` extra)
-    except ImportError:
-        pass
     names = available_predictors()
     p = sub.add_parser("train", help="learn a forward model from bags", description="Learn a forward model.")
     p.add_argument("--predictor", required=True, choices=names, help="predictor name")

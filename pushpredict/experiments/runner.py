@@ -100,17 +100,13 @@ def variant_settings(
 def accepts(v: Variant, setting: str) -> bool:
     """Whether the variant's predictor has the setting ``setting``."""
     from pushpredict_core.predictors.base import get_predictor_class
-    from pushpredict_data.plugins import load_plugins
 
-    load_plugins()
     return setting in set(get_predictor_class(v.name).setting_names())
 
 
 def make(v: Variant, settings: dict[str, Any]) -> Any:
     from pushpredict_core.predictors.base import get_predictor_class, make_predictor
-    from pushpredict_data.plugins import load_plugins
 
-    load_plugins()
     cls = get_predictor_class(v.name)
     allowed = set(cls.setting_names())
     return make_predictor(v.name, **{k: val for k, val in settings.items() if k in allowed})

@@ -22,18 +22,25 @@ Interface (what the CLI, the model files and the ROS nodes rely on):
   settings, object id and shape, subclasses add theirs via ``_get_state`` /
   ``_set_state``.
 
-Registering: decorate the class with :func:`register`.  Built-in modules are
-imported on the first lookup; plug-in modules listed in ``PLUGIN_MODULES`` are
-imported too if they exist (``pushpredict_core.predictors.lwpr`` for
-LWPR-G/GA/GAE), and :func:`add_plugin_module` adds more (e.g. a physics
-predictor outside ``pushpredict_core``, which must not import pybullet: the CLI
-calls ``add_plugin_module`` for it).
+Capabilities are class attributes, not name patterns: ``family`` (what kind of
+model: :data:`FAMILIES`), ``learned`` (it learns the motion from the recorded
+pushes) and ``samples`` (it draws sampled steps, ``sample_step``, for spreads and
+coverage).
+
+Registering: decorate the class with :func:`register`.  One mechanism serves every
+process: on the first lookup the built-in modules are imported, then every module
+named in the package entry-point group :data:`ENTRY_POINT_GROUP` (``pyproject.toml``:
+LWPR-G/GA/GAE, ``physics`` and ``HYBRID-*``, which live in ``rig_sim`` because the
+core must not import pybullet; a third-party package adds its predictors the same
+way).  A module whose dependencies are not installed is skipped, and looking up
+one of its names then says so.  :func:`add_plugin_module` adds a module at run time.
 """
 
 from __future__ import annotations
 
 import copy
 import importlib
+import importlib.metadata
 import inspect
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
@@ -52,8 +59,15 @@ FloatArray = NDArray[np.float64]
 
 _REGISTRY: dict[str, type[Predictor]] = {}
 _BUILTIN_MODULES = ("pushpredict_core.predictors.kdef", "pushpredict_core.predictors.baselines")
-PLUGIN_MODULES: list[str] = ["pushpredict_core.predictors.lwpr"]
+#: Entry-point group naming the modules that register further predictors.
+ENTRY_POINT_GROUP = "pushpredict.predictors"
+#: Modules added at run time by :func:`add_plugin_module`.
+_RUNTIME_MODULES: list[str] = []
+#: Entry-point modules that could not be imported: entry-point name -> reason.
+_UNAVAILABLE: dict[str, str] = {}
 _loaded = False
+#: Values of :attr:`Predictor.family`.
+FAMILIES = ("kernel", "lwpr", "engine", "hybrid", "baseline")
 
 P = TypeVar("P", bound="Predictor")
 
@@ -131,15 +145,25 @@ def register(cls: type[P]) -> type[P]:
     name = getattr(cls, "name", "")
     if not name:
         raise ValidationError(f"predictor class {cls.__name__} has no name")
+    if cls.family not in FAMILIES:
+        raise ValidationError(f"predictor class {cls.__name__}: family '{cls.family}' not one of {FAMILIES}")
+    if cls.samples != callable(getattr(cls, "sample_step", None)):
+        have = "missing" if cls.samples else "defined"
+        raise ValidationError(f"predictor class {cls.__name__}: samples = {cls.samples} but sample_step is {have}")
     _REGISTRY[name] = cls
     return cls
 
 
 def add_plugin_module(module: str) -> None:
     """Import ``module`` (which registers its predictors) now and on later lookups."""
-    if module not in PLUGIN_MODULES:
-        PLUGIN_MODULES.append(module)
+    if module not in _RUNTIME_MODULES:
+        _RUNTIME_MODULES.append(module)
     importlib.import_module(module)
+
+
+def entry_point_modules() -> dict[str, str]:
+    """The modules of the entry-point group :data:`ENTRY_POINT_GROUP`: name -> module."""
+    return {ep.name: ep.module for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
 def _load() -> None:
@@ -148,12 +172,13 @@ def _load() -> None:
         return
     for mod in _BUILTIN_MODULES:
         importlib.import_module(mod)
-    for mod in PLUGIN_MODULES:
+    for name, mod in entry_point_modules().items():
         try:
             importlib.import_module(mod)
-        except ModuleNotFoundError as exc:
-            if exc.name is None or not mod.startswith(exc.name):
-                raise
+        except ModuleNotFoundError as exc:  # an optional dependency (e.g. pybullet) is missing
+            _UNAVAILABLE[name] = f"module {mod} needs '{exc.name}', which is not installed"
+    for mod in _RUNTIME_MODULES:
+        importlib.import_module(mod)
     _loaded = True
 
 
@@ -167,7 +192,10 @@ def get_predictor_class(name: str) -> type[Predictor]:
     """The predictor class registered as ``name``; unknown names raise ValidationError."""
     _load()
     if name not in _REGISTRY:
-        raise ValidationError(f"predictor: unknown predictor '{name}' (available: {', '.join(sorted(_REGISTRY))})")
+        missing = "".join(f"; not loaded: {k} ({why})" for k, why in sorted(_UNAVAILABLE.items()))
+        raise ValidationError(
+            f"predictor: unknown predictor '{name}' (available: {', '.join(sorted(_REGISTRY))}){missing}"
+        )
     return _REGISTRY[name]
 
 
@@ -231,6 +259,13 @@ class Predictor(ABC):
 
     name: ClassVar[str] = ""
     params: ClassVar[tuple[str, ...]] = ()
+    #: What kind of model it is (one of :data:`FAMILIES`); the experiments give each family
+    #: its profile settings.
+    family: ClassVar[str] = "baseline"
+    #: Whether it learns the object's motion from recorded pushes (a learned result).
+    learned: ClassVar[bool] = False
+    #: Whether it draws sampled steps (``sample_step``) for rollout spreads and coverage.
+    samples: ClassVar[bool] = False
 
     # ------------------------------------------------------------ settings
     @classmethod

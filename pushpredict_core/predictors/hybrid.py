@@ -98,6 +98,7 @@ class ResidualKernel(_KernelPredictor):
     """
 
     layout: ClassVar[tuple[str, ...]] = ("hybrid",)
+    family: ClassVar[str] = "hybrid"
 
     def __init__(self, *, estimator: str = "mean", prior_weight: float = 2.0, **kernel: Any) -> None:
         super().__init__(**kernel)

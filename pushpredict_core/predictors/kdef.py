@@ -109,6 +109,9 @@ class _KernelPredictor(Predictor):
     """Shared implementation; subclasses set ``name`` and ``layout``."""
 
     params: ClassVar[tuple[str, ...]] = PARAMETERISATIONS
+    family: ClassVar[str] = "kernel"
+    learned: ClassVar[bool] = True
+    samples: ClassVar[bool] = True
     #: factor kinds: "global", "agent", "env" (expanded to env0..envK-1), "GA", "GAE"
     layout: ClassVar[tuple[str, ...]] = ()
 

@@ -113,6 +113,8 @@ class LWPRPredictor(Predictor):
     """
 
     params: ClassVar[tuple[str, ...]] = ("euler",)
+    family: ClassVar[str] = "lwpr"
+    learned: ClassVar[bool] = True
     #: input layout of :func:`pushpredict_core.features.factor_inputs`
     factor: ClassVar[str] = "global"
 

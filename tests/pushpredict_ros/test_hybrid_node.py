@@ -16,7 +16,6 @@ from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.predictors import make_predictor
 from pushpredict_core.shapes import Box
-from pushpredict_data.plugins import load_plugins
 from pushpredict_ros.clients import SuiteClient
 from pushpredict_ros.conversions import STILL_S, StraightPush, planned_finger_path
 from pushpredict_ros.model_store import save_generation
@@ -59,7 +58,6 @@ def test_trainer_takes_the_hybrid_by_name_and_checks_its_settings(
 
 
 def test_predictor_node_answers_with_a_hybrid_model(rclpy_context: Context, tmp_path: Path) -> None:
-    load_plugins()
     model = make_predictor("HYBRID-KDEF-GA", **SETTINGS).fit([_episode(0.01), _episode(-0.01)])
     models = tmp_path / "models"
     save_generation(models, 0, {"HYBRID-KDEF-GA": model})

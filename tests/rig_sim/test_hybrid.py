@@ -19,12 +19,9 @@ from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.modelfile import load_model, save_model
 from pushpredict_core.predictors.base import get_predictor_class, make_predictor
 from pushpredict_data.bags import write_episodes
-from pushpredict_data.plugins import load_plugins
 from rig_sim.objects import resting_height
 from rig_sim.replay import replay
 from rig_sim.world import ObjectPhysics, load_world
-
-load_plugins()
 
 #: the engine is held at a lateral friction of 0.2; the data come from the same engine at 0.8
 WRONG = {"grid": "smoke", "lateral_friction": [0.2], "spinning_friction": [0.02], "tune_episodes": 2}
