@@ -6,14 +6,15 @@ read the object pose from ``/pushpredict/object_pose``, stop if within tolerance
 whose predicted final pose is nearest the goal (cross-entropy search over straight pushes, the
 candidates rolled out in one batched call of the model), execute it through the arm driver's
 ``/pushpredict/execute_push`` action, and publish one feedback message per push (the chosen
-push, the predicted and the observed pose).  The model is the newest generation in
-``model_dir`` (or ``model``), the ``prefer`` predictor in it, loaded in this process: the
-candidates of a plan are rolled out together without a service round trip per candidate.
+push, the predicted and the observed pose).  A pose older than ``pose_timeout`` s is not acted
+on.  The model is the newest generation in ``model_dir`` (or ``model``), the ``prefer``
+predictor in it, loaded in this process: the candidates of a plan are rolled out together
+without a service round trip per candidate.
 
 Bad goals (NaN, outside the ``workspace_radius``, a budget outside ``[1, max_budget]``, bad
 tolerances) end at once with ``success=false`` and ``refused: <reason>``; a cancelled goal stops
-the arm (``/pushpredict/stop``) and ends ``cancelled``; no object pose after a push within
-``pose_timeout`` s ends ``lost the object pose``.  No goal can stop the node.
+the arm (``/pushpredict/stop``) and ends ``cancelled``; no fresh object pose at the start or
+after a push within ``pose_timeout`` s ends ``lost the object pose``.  No goal can stop the node.
 """
 
 from __future__ import annotations
@@ -138,8 +139,9 @@ class PlannerNode(Node):
         object_id, shape = self.client.object_shape(timeout=self.pose_timeout)
         model, radius = self._model(object_id, shape)
         rng = np.random.default_rng(self.settings.seed)
-        try:
-            pose = self.client.object_pose(timeout=self.pose_timeout)
+        try:  # a pose older than pose_timeout is not acted on (the tracker may have lost the object)
+            pose = self.client.object_pose(timeout=self.pose_timeout,
+                                           newer_than=time.monotonic() - self.pose_timeout)
         except CallError:
             result.message = "lost the object pose"
             handle.abort()

@@ -96,3 +96,44 @@ def test_push_to_goal_pushes_reports_and_refuses(rig: SuiteClient) -> None:
     again, fb = rig.push_to_goal(float(p1[0]) + 0.2, float(p1[1]), budget=1, timeout=120.0)
     assert again.message in ("budget spent", "reached") and again.pushes == 1, again.message
     assert time.monotonic() - t2 < 30.0
+
+
+def test_losing_the_object_pose_mid_sequence_aborts_with_a_clear_result(
+    tmp_path: Path, ros_env: dict[str, str], rclpy_context: Context
+) -> None:
+    """The object pose comes through a relay (a tracker) that goes silent when the first push starts:
+    the planner executes that push, waits ``pose_timeout`` for a newer pose, and ends the goal
+    'lost the object pose' after one push, without success, and keeps serving."""
+    model = _static_model(tmp_path / "static.npz")
+    relay = Path(__file__).parent / "helper_nodes" / "pp_pose_relay.py"
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.arm_driver", "--ros-args",
+                          "-p", "mode:=finger", "-p", "speed:=1.0", "-p", "episode_wait:=0.1",
+                          "-p", "object_pose_topic:=/pp_hidden/object_pose"], env=ros_env),
+        subprocess.Popen([sys.executable, str(relay)], env=ros_env, stdout=subprocess.PIPE, text=True),
+        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.planner", "--ros-args",
+                          "-p", f"model:={model}", "-p", "candidates:=8", "-p", "iterations:=1",
+                          "-p", "max_budget:=5", "-p", "pose_timeout:=3.0"], env=ros_env),
+    ]
+    client = SuiteClient(context=rclpy_context, name="planner_lost_test")
+    try:
+        p0, _ = client.object_pose(timeout=60.0)
+        res, feedback = client.push_to_goal(float(p0[0]) + 0.15, float(p0[1]), budget=3, timeout=300.0)
+        assert res.message == "lost the object pose" and not res.success, res.message
+        assert res.pushes == 1 and feedback == []  # the push ran; no observed pose to report
+        assert procs[1].poll() is None
+        # no pose at all now: a new goal ends the same way before any push
+        again, fb = client.push_to_goal(float(p0[0]) + 0.15, float(p0[1]), budget=3, timeout=120.0)
+        assert again.message == "lost the object pose" and again.pushes == 0 and fb == [], again.message
+        assert procs[2].poll() is None  # the planner still runs
+    finally:
+        client.close()
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        assert procs[1].stdout is not None
+        assert "lost the object" in procs[1].stdout.read()
