@@ -327,10 +327,9 @@ def _build(name: str, prof: Profile, seed: int) -> Experiment:
         # physics replays the recorded pusher (its 4.7 mm radius) in PyBullet, tuned per training fold
         return Experiment("R1", "real MIT MCube pushes, per shape", (*gv, *HYBRID_VARIANTS), real=True)
     if name == "R2":
-        # physics is left out of the leave-one-shape-out check (its replay is tuned per shape, R1);
-        # the LB+C variant chooses its bandwidths in each fit
-        kde = tuple(v for v in gv if v.name != "physics")
-        return Experiment("R2", "real MIT MCube pushes, leave one shape out", kde, real=True,
+        # physics is tuned on the other shapes' pushes (their friction on the same surface) and the hybrid
+        # learns its residual on them, as the learners do; the LB+C variant chooses its bandwidths in each fit
+        return Experiment("R2", "real MIT MCube pushes, leave one shape out", (*gv, *HYBRID_VARIANTS), real=True,
                           leave_one_shape_out=True)
     raise ValidationError(f"unknown experiment '{name}' (expected one of {', '.join(EXPERIMENTS)} or all)")
 

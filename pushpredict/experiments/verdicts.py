@@ -15,7 +15,8 @@ favours the learners; the verdicts say so rather than correct for it.
 - R1 (not one of the paper's): learner against ``static`` on the real MIT pushes; ``H1-real``: learner against
   ``physics`` there (H1 on real data).
 - R2 (not one of the paper's), per held-out MIT shape: the best learner on that shape
-  against ``static``; supported if better on all shapes but at most one (3 of 4).
+  against ``static``; supported if better on all shapes but at most one (3 of 4).  Beside it, the
+  same learner against ``physics`` tuned on the other shapes' pushes (counted, not part of the rule).
 - HYB (not one of the paper's; issue 19), per L experiment: the best hybrid (``HYBRID-*``) against
   ``physics`` and against the best pure learner; supported if better than both in at least two of
   the three.
@@ -173,10 +174,16 @@ def held_out_verdict(rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[
             "size": size, "learner": best,
             "static": paired(shape_cells, best, "static", None) if best else {"outcome": "no data"},
         }
+        if best and any(r["label"] == "physics" for r in mine):  # H1 on a shape neither has seen
+            exps[f"held out {shape}"]["physics"] = paired(shape_cells, best, "physics", None)
     wins = sum(1 for c in exps.values() if c["static"]["outcome"] == "better")
     need = max(1, len(shapes) - 1)
-    return {"experiments": exps, "wins": wins, "shapes": len(shapes), "supported": bool(shapes) and wins >= need,
-            "rule": f"learner better than static on >= {need} of the {len(shapes)} held-out shapes"}
+    out = {"experiments": exps, "wins": wins, "shapes": len(shapes), "supported": bool(shapes) and wins >= need,
+           "rule": f"learner better than static on >= {need} of the {len(shapes)} held-out shapes"}
+    if any("physics" in c for c in exps.values()):
+        out["physics_wins"] = sum(1 for c in exps.values() if c.get("physics", {}).get("outcome") == "better")
+        out["physics_losses"] = sum(1 for c in exps.values() if c.get("physics", {}).get("outcome") == "worse")
+    return out
 
 
 def _line(c: Mapping[str, Any]) -> str:
@@ -204,5 +211,8 @@ def markdown(v: Mapping[str, Any]) -> str:
         verdict = "**supported**" if v[h]["supported"] else "**not supported**"
         if "wins" in v[h]:
             verdict += f", better on {v[h]['wins']} of {v[h]['shapes']} shapes"
+        if "physics_wins" in v[h]:
+            verdict += (f"; against physics tuned on the other shapes: better on {v[h]['physics_wins']}, "
+                        f"worse on {v[h]['physics_losses']}")
         lines.append(f"| {title} | {verdict} ({v[h]['rule']}) | " + "<br>".join(parts) + " |")
     return "\n".join(lines) + "\n"

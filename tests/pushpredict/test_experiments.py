@@ -273,7 +273,7 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
 
     prof = profile("quick")
     exp = build("R2", prof)
-    assert exp.real and exp.leave_one_shape_out and "physics" not in {v.name for v in exp.variants}
+    assert exp.real and exp.leave_one_shape_out and {"physics", "HYBRID-KDEF-GA"} <= {v.name for v in exp.variants}
     assert "KDEF-GA quat LB+C" in {v.label for v in exp.variants}
     eps = load(SHIPPED_MIT)
     shapes = sorted({e.object_id for e in eps})
@@ -294,7 +294,9 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
             assert t["settings"]["bandwidths"] == "learned" and "bandwidth_scales" not in t["settings"]
             assert t["settings"]["selection_budget"] == prof.selection_budget
         # the MIT pusher (a 4.7 mm rod), not the rig's 15 mm finger the learners default to
-        assert t["settings"].get("finger_radius") == (None if t["variant"][0] == "static" else 0.0047)
+        # (physics takes the radius from the pushes' params, tested in rig_sim)
+        expected = None if t["variant"][0] in ("static", "physics") else 0.0047
+        assert t["settings"].get("finger_radius") == expected, t["variant"]
     assert len({t["out"] for t in tasks}) == len(tasks)
     r1 = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
     # physics has no finger_radius setting: its replay takes the radius from the pushes' params (tested in rig_sim)

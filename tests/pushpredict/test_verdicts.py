@@ -180,3 +180,26 @@ def test_hybrid_verdict_needs_physics_and_the_best_learner_beaten_in_two_of_thre
     v = verdicts({e: aggregate(c) for e, c in cells.items()}, cells)
     assert not v["HYB"]["supported"]
     assert "(issue 19) the hybrid beats" in markdown(v)
+
+
+def test_held_out_verdict_compares_with_static_and_with_physics_tuned_on_the_other_shapes() -> None:
+    from pushpredict.experiments.verdicts import held_out_verdict
+
+    rng = np.random.default_rng(11)
+    x = rng.uniform(0.4, 0.8, 10)
+    cells, rows = [], []
+    # shape a: learner better than static and physics; b: better than static, worse than physics;
+    # c: no better than static, equal to physics
+    for shape, (learn, phys) in {"a": (x - 0.2, x), "b": (x - 0.2, x - 0.35), "c": (x + 0.3, x + 0.3)}.items():
+        mine = _cells("R2", {"KDEF-GA quat": learn, "physics": phys, "static": x + 0.2}, size=30, folds=1)
+        for c in mine:
+            c["held_out"] = shape
+        cells += mine
+        rows += [{**r, "held_out": shape} for r in aggregate(mine, pool_sizes=True)]
+    v = held_out_verdict(rows, cells)
+    out = {k: (e["static"]["outcome"], e["physics"]["outcome"]) for k, e in v["experiments"].items()}
+    assert out == {"held out a": ("better", "better"), "held out b": ("better", "worse"),
+                   "held out c": ("worse", "no significant difference")}
+    assert v["wins"] == 2 and v["supported"]  # 2 of 3 shapes: all but one
+    assert v["physics_wins"] == 1 and v["physics_losses"] == 1
+    assert "against physics tuned on the other shapes: better on 1, worse on 1" in markdown({"R2": v})
