@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
-from pushpredict_core.features import Pose
+from pushpredict_core.features import Pose, compose, relative
 from pushpredict_core.predictors.base import register
 from pushpredict_core.predictors.hybrid import ResidualKernel
 from pushpredict_core.shapes import Shape
@@ -221,6 +221,9 @@ class PyBulletEngine:
         k, t1 = finger_pos.shape[:2]
         pos, quat, conf = np.empty((k, t1, 3)), np.empty((k, t1, 4)), np.ones((k, t1))
         zero = np.zeros(3)
+        tol = float(getattr(model, "resync_tol", 0.0))
+        lo, hi = model.shape_.bounds()
+        rho = 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
         for i in range(k):
             fp = finger_pos[i]
             if self.settle:
@@ -229,14 +232,23 @@ class PyBulletEngine:
                 eng.set_state(object_pos0[i], object_quat0[i], zero, zero, fp[0], zero)
                 p0, q0, _l, _a = eng.get_state()
             pos[i, 0], quat[i, 0] = p0, canonical_quat(q0)
+            offset: Pose | None = None  # engine object -> prediction, while within resync_tol
             for t in range(t1 - 1):
                 p, q, lin, ang = eng.advance(fp[t], fp[t + 1])
+                own = Pose(p[None], canonical_quat(q)[None])
+                proposal = own if offset is None else compose(own, offset)
                 cur = Pose(pos[i, t][None], quat[i, t][None])
                 nxt, c, changed = model.correct(
                     Pose(fp[t][None], finger_quat[i, t][None]), Pose(fp[t + 1][None], finger_quat[i, t + 1][None]),
-                    cur, Pose(p[None], canonical_quat(q)[None]), rng)
+                    cur, proposal, rng)
                 if changed[0]:
-                    eng.set_object(nxt.p[0], nxt.q[0], lin, ang)
+                    gap = relative(own, nxt)
+                    angle = 2.0 * float(np.arccos(np.clip(abs(gap.q[0, 3]), 0.0, 1.0)))
+                    if float(np.linalg.norm(gap.p[0])) + angle * rho > tol:
+                        eng.set_object(nxt.p[0], nxt.q[0], lin, ang)
+                        offset = None
+                    else:
+                        offset = gap
                 pos[i, t + 1], quat[i, t + 1], conf[i, t + 1] = nxt.p[0], canonical_quat(nxt.q[0]), c[0]
         return pos, quat, conf
 

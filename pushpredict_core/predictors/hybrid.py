@@ -31,6 +31,14 @@ engine's proposal is returned unchanged with confidence 0.  With
 ``contact_constraint`` a finger left inside the corrected pose is resolved
 (the engine itself handles falls, so there is no fall-back step; the mode
 estimator's objective also gets KDEF's contact term).
+
+``resync_tol`` (m; an addition of this project, measured in docs/learners.md): how far the
+prediction may drift from the engine's own object before the engine is put back on it.  0 (the
+default): after every corrected step the engine's object is moved to the corrected pose, which
+restarts its contacts (PyBullet loses its contact warm start).  Above 0 the engine keeps running
+with its own object while the offset between the two, ``|dp| + angle * rho`` (``rho`` the
+object's bounding radius), stays within the tolerance; each proposal is then carried over to the
+predicted state by that offset, so the corrections still accumulate.
 """
 
 from __future__ import annotations
@@ -69,6 +77,8 @@ _bandwidths.FACTOR_BLOCKS.setdefault(
     "hybrid", (*_bandwidths.FACTOR_BLOCKS["global"], *_bandwidths.FACTOR_BLOCKS["agent"], "proposal"))
 ESTIMATORS = ("mean", "mode")
 MAX_PRIOR_WEIGHT = 1e6
+#: largest ``resync_tol`` (m): beyond a few centimetres the engine would push a different object
+MAX_RESYNC_TOL = 0.05
 
 
 class Engine(Protocol):
@@ -100,15 +110,18 @@ class ResidualKernel(_KernelPredictor):
     layout: ClassVar[tuple[str, ...]] = ("hybrid",)
     family: ClassVar[str] = "hybrid"
 
-    def __init__(self, *, estimator: str = "mean", prior_weight: float = 2.0, **kernel: Any) -> None:
+    def __init__(
+        self, *, estimator: str = "mean", prior_weight: float = 2.0, resync_tol: float = 0.0, **kernel: Any
+    ) -> None:
         super().__init__(**kernel)
         self.estimator = estimator
         self.prior_weight = prior_weight
+        self.resync_tol = resync_tol
 
     @classmethod
     def setting_names(cls) -> list[str]:
         kernel = [p for p in inspect.signature(_KernelPredictor.__init__).parameters if p != "self"]
-        return ["estimator", "prior_weight", *kernel]
+        return ["estimator", "prior_weight", "resync_tol", *kernel]
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -117,6 +130,9 @@ class ResidualKernel(_KernelPredictor):
         w = self.prior_weight
         if isinstance(w, bool) or not (isinstance(w, (int, float)) and 0.0 <= w <= MAX_PRIOR_WEIGHT):
             raise ValidationError(f"{self.name}: prior_weight must be in [0, {MAX_PRIOR_WEIGHT:g}], got {w!r}")
+        r = self.resync_tol
+        if isinstance(r, bool) or not (isinstance(r, (int, float)) and 0.0 <= r <= MAX_RESYNC_TOL):
+            raise ValidationError(f"{self.name}: resync_tol must be in [0, {MAX_RESYNC_TOL:g}] m, got {r!r}")
 
     @staticmethod
     def _n_x(factor: str, n_env: int) -> int:
