@@ -30,11 +30,18 @@ from pushpredict_core.errors import ValidationError
 C = TypeVar("C", bound="NodeConfig")
 
 
-def setting(default: Any, doc: str, *, runtime: bool = False) -> Any:
-    """A config field: its default, its description, and whether it may change at run time."""
+def setting(default: Any, doc: str, *, runtime: bool = False, fixed: str = "") -> Any:
+    """A config field: its default, its description, and whether it may change at run time.
+
+    ``fixed`` says why a field that is not ``runtime`` is read at start-up only, or what to do
+    instead (e.g. "load another model with the load_model service"); it ends the parameter's
+    description, which ``ros2 param describe`` shows.
+    """
     if isinstance(default, list):
         default = tuple(default)
-    return field(default=default, metadata={"doc": doc, "runtime": runtime})
+    if runtime and fixed:
+        raise TypeError("setting: a runtime field is not fixed")
+    return field(default=default, metadata={"doc": doc, "runtime": runtime, "fixed": fixed})
 
 
 @dataclass(frozen=True)
@@ -78,9 +85,10 @@ def declare_config(node: Any, cls: type[C]) -> C:
             raise TypeError(f"{cls.__name__}.{f.name}: a node setting needs a default")
         default = list(f.default) if isinstance(f.default, tuple) else f.default
         runtime = bool(f.metadata.get("runtime", False))
+        fixed = str(f.metadata.get("fixed", ""))
+        note = "" if runtime else " (read at start-up" + (f": {fixed})" if fixed else ")")
         descriptor = ParameterDescriptor(
-            description=str(f.metadata.get("doc", "")) + ("" if runtime else " (read at start-up)"),
-            read_only=not runtime,
+            description=str(f.metadata.get("doc", "")) + note, read_only=not runtime
         )
         values[f.name] = node.declare_parameter(f.name, default, descriptor).value
     try:
@@ -93,21 +101,33 @@ def watch_config(node: Any, current: Callable[[], C], apply: Callable[[C], None]
     """Accept a run-time parameter change only if the whole new config checks; then ``apply`` it.
 
     Parameters the config does not own (e.g. ``use_sim_time``) are left to rclpy.  Read-only
-    fields are refused by rclpy itself (their descriptors say so).
+    fields are refused by rclpy itself (their descriptors say so), before this check runs.
+    ``apply`` may refuse a checked change that the node cannot make (e.g. a setting its
+    hardware backend does not have) by raising :class:`ValidationError` *before* it changes
+    anything.  A refused change leaves the node with its old config; changes are checked and
+    applied one at a time (a lock), so two concurrent changes never lose one another.
     """
+    import threading
+
     from rcl_interfaces.msg import SetParametersResult
 
+    lock = threading.Lock()
+
     def on_set(params: list[Any]) -> Any:
-        cfg = current()
-        names = {f.name: f for f in fields(cfg)}
-        changes = {p.name: _typed(names[p.name], p.value) for p in params if p.name in names}
-        if not changes:
-            return SetParametersResult(successful=True)
-        try:
-            new = replace(cfg, **changes).check()
-        except (ValidationError, TypeError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=f"parameter {exc}")
-        apply(new)
+        with lock:
+            cfg = current()
+            names = {f.name: f for f in fields(cfg)}
+            changes = {p.name: _typed(names[p.name], p.value) for p in params if p.name in names}
+            if not changes:
+                return SetParametersResult(successful=True)
+            try:
+                new = replace(cfg, **changes).check()
+                apply(new)
+            except (ValidationError, TypeError, ValueError) as exc:
+                return SetParametersResult(successful=False, reason=f"parameter {exc}")
+        node.get_logger().info(
+            "parameters set at run time: " + ", ".join(f"{k}={v!r}" for k, v in sorted(changes.items()))
+        )
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
@@ -148,3 +168,18 @@ def check_count(name: str, value: Any, lo: int, hi: int) -> int:
     if isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi:
         return value
     raise ValidationError(f"{name}: must be a whole number in [{lo}, {hi}], got {value!r}")
+
+
+def check_choice(name: str, value: Any, choices: Iterable[str]) -> str:
+    """``value`` if it is one of ``choices``, else a ValidationError listing them."""
+    options = tuple(choices)
+    if value in options:
+        return str(value)
+    raise ValidationError(f"{name}: {value!r} unknown (expected one of {', '.join(map(repr, options))})")
+
+
+def check_text(name: str, value: Any, *, max_len: int = 4096) -> str:
+    """``value`` as a non-empty string of at most ``max_len`` characters, else a ValidationError."""
+    if isinstance(value, str) and 0 < len(value) <= max_len:
+        return value
+    raise ValidationError(f"{name}: must be a non-empty text of at most {max_len} characters, got {value!r}")
