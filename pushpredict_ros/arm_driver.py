@@ -27,13 +27,13 @@ import math
 import threading
 import time
 import uuid
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
 from pushpredict_interfaces.action import ExecutePush
 from pushpredict_interfaces.msg import PushEpisode
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
@@ -47,16 +47,124 @@ from pushpredict_ros import common as C
 from pushpredict_ros.backends import make_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Sample, parse_vector
 from pushpredict_ros.conversions import pose_stamped, sec_to_stamp
-
-_POSITIVE = (
-    "state_rate",
-    "sample_rate",
-    "watchdog_timeout",
-    "max_speed",
-    "max_duration",
-    "max_joint_speed",
+from pushpredict_ros.params import (
+    NodeConfig,
+    check_choice,
+    check_count,
+    check_number,
+    check_text,
+    declare_config,
+    setting,
+    watch_config,
 )
-_NON_NEGATIVE = ("speed", "still_time", "episode_wait", "camera_rate")
+
+#: Largest seed of the fake backend's object placements (numpy takes any int >= 0; int64 here).
+MAX_SEED = 2**63 - 1
+#: Why the arm's limits are read at start-up only.
+_SAFETY = "the arm's safety limits are fixed while it runs; restart the driver to change them"
+
+
+def _check_angle(name: str, value: Any) -> float:
+    """A finite angle (rad), or NaN for the backend's default."""
+    if isinstance(value, float) and math.isnan(value):
+        return value
+    return check_number(name, value, -2 * math.pi, 2 * math.pi)
+
+
+@dataclass(frozen=True)
+class ArmDriverConfig(NodeConfig):
+    """The arm driver's parameters (``runtime`` ones may change while it runs; a push in progress
+    keeps the rest time it started with)."""
+
+    backend: str = setting("fake", "arm backend: 'fake' (rig_sim), 'katana', or package.module:Class")
+    object_id: str = setting("box", "fake backend: the rig_sim object on the table")
+    mode: str = setting("arm", "fake backend: 'arm' (5-axis arm) or 'finger' (tip sphere only)")
+    speed: float = setting(1.0, "fake backend: simulated s per wall s (0 = as fast as possible)", runtime=True)
+    seed: int = setting(0, "fake backend: seed of the object placements")
+    world: str = setting("", "fake backend: rig_sim world YAML ('' = default world)")
+    tip_orientation: str = setting("table", "fake backend: finger frame orientation, 'table' or 'link'")
+    state_rate: float = setting(30.0, "Hz: joint state / tip pose publishing when idle")
+    sample_rate: float = setting(30.0, "samples per simulated s while moving (fake backend)")
+    still_time: float = setting(STILL_S, "s the finger rests at the start and at the end of a push", runtime=True)
+    watchdog_timeout: float = setting(2.0, "s without a backend sample before the arm is stopped", runtime=True)
+    # longer than the recorder's settle_timeout (5 s), or a slow episode is reported as -1
+    episode_wait: float = setting(8.0, "s to wait for the recorder's episode index after a push", runtime=True)
+    camera_rate: float = setting(0.0, "fake backend: camera frames per simulated s (0 = no camera)")
+    publish_object_pose: bool = setting(True, "publish the backend's true object pose", runtime=True)
+    katana_url: str = setting(
+        "", "katana backend: tcp://host:port or a serial device ('' = environment or default)"
+    )
+    katana_pitch: float = setting(float("nan"), "katana backend: finger approach pitch, rad (nan = default)")
+    katana_base_xyz: tuple[float, ...] = setting(
+        [0.0], "katana backend: arm base in the table frame, m ([0] = default)"
+    )
+    katana_base_yaw: float = setting(
+        float("nan"), "katana backend: arm base yaw in the table frame, rad (nan = default)"
+    )
+    katana_reply_timeout: float = setting(0.0, "katana backend: reply time-out per request, s (0 = default)")
+    workspace_min: tuple[float, ...] = setting(
+        [0.05, -0.45, 0.016], "m, table frame: lower corner of the allowed tip box", fixed=_SAFETY
+    )
+    workspace_max: tuple[float, ...] = setting(
+        [0.80, 0.45, 0.60], "m, table frame: upper corner of the allowed tip box", fixed=_SAFETY
+    )
+    max_speed: float = setting(0.25, "m/s: largest tip speed of a push", fixed=_SAFETY)
+    max_duration: float = setting(60.0, "s: longest push", fixed=_SAFETY)
+    max_joint_speed: float = setting(1.5, "rad/s: largest joint speed of a planned push", fixed=_SAFETY)
+    frame_id: str = setting(C.TABLE_FRAME, "frame of the published poses (the table)")
+    joint_states_topic: str = setting(C.JOINT_STATES, "output topic, sensor_msgs/JointState")
+    finger_pose_topic: str = setting(C.FINGER_POSE, "output topic, finger tip PoseStamped")
+    object_pose_topic: str = setting(C.OBJECT_POSE, "output topic, true object PoseStamped (fake backend)")
+
+    def check(self) -> ArmDriverConfig:
+        check_text("backend", self.backend, max_len=500)
+        check_choice("mode", self.mode, ("arm", "finger"))
+        check_number("speed", self.speed, 0.0, 1000.0)
+        check_count("seed", self.seed, 0, MAX_SEED)
+        check_choice("tip_orientation", self.tip_orientation, ("table", "link"))
+        check_number("state_rate", self.state_rate, 0.0, 1000.0, lo_open=True)
+        check_number("sample_rate", self.sample_rate, 0.0, 1000.0, lo_open=True)
+        check_number("still_time", self.still_time, 0.0, 60.0)
+        check_number("watchdog_timeout", self.watchdog_timeout, 0.0, 600.0, lo_open=True)
+        check_number("episode_wait", self.episode_wait, 0.0, 600.0)
+        check_number("camera_rate", self.camera_rate, 0.0, 1000.0)
+        _check_angle("katana_pitch", self.katana_pitch)
+        _check_angle("katana_base_yaw", self.katana_base_yaw)
+        if self.katana_base_xyz != (0.0,):
+            parse_vector(self.katana_base_xyz, "katana_base_xyz")
+        check_number("katana_reply_timeout", self.katana_reply_timeout, 0.0, 60.0)
+        check_number("max_speed", self.max_speed, 0.0, 10.0, lo_open=True)
+        check_number("max_duration", self.max_duration, 0.0, 86400.0, lo_open=True)
+        check_number("max_joint_speed", self.max_joint_speed, 0.0, 100.0, lo_open=True)
+        self.limits()
+        for name in ("frame_id", "joint_states_topic", "finger_pose_topic", "object_pose_topic"):
+            check_text(name, getattr(self, name))
+        return self
+
+    def limits(self) -> Limits:
+        """The Cartesian and joint limits checked before every motion."""
+        return Limits(
+            workspace_min=parse_vector(self.workspace_min, "workspace_min"),
+            workspace_max=parse_vector(self.workspace_max, "workspace_max"),
+            max_speed=self.max_speed,
+            max_duration=self.max_duration,
+            max_joint_speed=self.max_joint_speed,
+        ).check()
+
+    def katana_settings(self) -> dict[str, Any]:
+        """Settings of the katana backend given as parameters (unset ones keep its defaults)."""
+        out: dict[str, Any] = {}
+        if self.katana_url:
+            out["url"] = self.katana_url
+        if math.isfinite(self.katana_pitch):
+            out["pitch"] = self.katana_pitch
+        if len(self.katana_base_xyz) == 3:
+            out["base_xyz"] = list(self.katana_base_xyz)
+        if math.isfinite(self.katana_base_yaw):
+            out["base_yaw"] = self.katana_base_yaw
+        if self.katana_reply_timeout > 0:
+            out["reply_timeout"] = self.katana_reply_timeout
+        return out
 
 
 class ArmDriver(Node):
@@ -64,81 +172,28 @@ class ArmDriver(Node):
 
     def __init__(self, backend: ArmBackend | None = None, **kwargs: Any) -> None:
         super().__init__("arm_driver", **kwargs)
-        d = C.declarer(self)
-        d("backend", "fake", "arm backend: 'fake' (rig_sim), 'katana', or package.module:Class")
-        d("object_id", "box", "fake backend: the rig_sim object on the table")
-        d("mode", "arm", "fake backend: 'arm' (5-axis arm) or 'finger' (tip sphere only)")
-        d("speed", 1.0, "fake backend: simulated s per wall s (0 = as fast as possible)")
-        d("seed", 0, "fake backend: seed of the object placements")
-        d("world", "", "fake backend: rig_sim world YAML ('' = default world)")
-        d("tip_orientation", "table", "fake backend: finger frame orientation, 'table' or 'link'")
-        d("state_rate", 30.0, "Hz: joint state / tip pose publishing when idle")
-        d("sample_rate", 30.0, "samples per simulated s while moving (fake backend)")
-        d("still_time", STILL_S, "s the finger rests at the start and at the end of a push")
-        d("watchdog_timeout", 2.0, "s without a backend sample before the arm is stopped")
-        # longer than the recorder's settle_timeout (5 s), or a slow episode is reported as -1
-        d("episode_wait", 8.0, "s to wait for the recorder's episode index after a push")
-        d("camera_rate", 0.0, "fake backend: camera frames per simulated s (0 = no camera)")
-        d("publish_object_pose", True, "publish the backend's true object pose")
-        d("katana_url", "", "katana backend: tcp://host:port or a serial device ('' = environment or default)")
-        d("katana_pitch", float("nan"), "katana backend: finger approach pitch, rad (nan = default)")
-        d("katana_base_xyz", [0.0], "katana backend: arm base in the table frame, m ([0] = default)")
-        d("katana_base_yaw", float("nan"), "katana backend: arm base yaw in the table frame, rad (nan = default)")
-        d("katana_reply_timeout", 0.0, "katana backend: reply time-out per request, s (0 = default)")
-        d(
-            "workspace_min",
-            [0.05, -0.45, 0.016],
-            "m, table frame: lower corner of the allowed tip box",
-        )
-        d(
-            "workspace_max",
-            [0.80, 0.45, 0.60],
-            "m, table frame: upper corner of the allowed tip box",
-        )
-        d("max_speed", 0.25, "m/s: largest tip speed of a push")
-        d("max_duration", 60.0, "s: longest push")
-        d("max_joint_speed", 1.5, "rad/s: largest joint speed of a planned push")
-        d("frame_id", C.TABLE_FRAME, "frame of the published poses (the table)")
-        d("joint_states_topic", C.JOINT_STATES, "output topic, sensor_msgs/JointState")
-        d("finger_pose_topic", C.FINGER_POSE, "output topic, finger tip PoseStamped")
-        d(
-            "object_pose_topic",
-            C.OBJECT_POSE,
-            "output topic, true object PoseStamped (fake backend)",
-        )
-        p = self._param
-        for name in _POSITIVE + _NON_NEGATIVE:
-            self._check_number(name, p(name))
-        limits = Limits(
-            workspace_min=parse_vector(p("workspace_min"), "workspace_min"),
-            workspace_max=parse_vector(p("workspace_max"), "workspace_max"),
-            max_speed=float(p("max_speed")),
-            max_duration=float(p("max_duration")),
-            max_joint_speed=float(p("max_joint_speed")),
-        ).check()
-        self.frame_id = str(p("frame_id"))
-        self.still = float(p("still_time"))
-        self.episode_wait = float(p("episode_wait"))
-        self.watchdog_timeout = float(p("watchdog_timeout"))
-        self.publish_object = bool(p("publish_object_pose"))
+        self.config = declare_config(self, ArmDriverConfig)
+        cfg = self.config
         if backend is None:
             backend = make_backend(
-                str(p("backend")),
-                object_id=str(p("object_id")),
-                mode=str(p("mode")),
-                speed=float(p("speed")),
-                sample_hz=float(p("sample_rate")),
-                seed=int(p("seed")),
-                world_path=str(p("world")),
-                camera_hz=float(p("camera_rate")),
-                tip_orientation=str(p("tip_orientation")),
-                limits=limits,
-                **self._katana_settings(),
+                cfg.backend,
+                object_id=cfg.object_id,
+                mode=cfg.mode,
+                speed=cfg.speed,
+                sample_hz=cfg.sample_rate,
+                seed=cfg.seed,
+                world_path=cfg.world,
+                camera_hz=cfg.camera_rate,
+                tip_orientation=cfg.tip_orientation,
+                limits=cfg.limits(),
+                **cfg.katana_settings(),
             )
+        else:
+            cfg = self._adopt_speed(backend, cfg)
         self.backend = backend
         self.backend.connect()
         self._joint_names = list(self.backend.joint_state()[0])
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        watch_config(self, lambda: self.config, self._apply)
 
         self._session = uuid.uuid4().hex[:8]
         self._count = 0
@@ -151,12 +206,10 @@ class ArmDriver(Node):
         self._last_feedback = 0.0
 
         self.pub_joints = self.create_publisher(
-            JointState, str(p("joint_states_topic")), C.STATE_QOS
+            JointState, cfg.joint_states_topic, C.STATE_QOS
         )
-        self.pub_tip = self.create_publisher(PoseStamped, str(p("finger_pose_topic")), C.STATE_QOS)
-        self.pub_object = self.create_publisher(
-            PoseStamped, str(p("object_pose_topic")), C.STATE_QOS
-        )
+        self.pub_tip = self.create_publisher(PoseStamped, cfg.finger_pose_topic, C.STATE_QOS)
+        self.pub_object = self.create_publisher(PoseStamped, cfg.object_pose_topic, C.STATE_QOS)
         self.pub_event = self.create_publisher(String, C.PUSH_EVENT, C.EVENT_QOS)
         self.pub_info = self.create_publisher(String, C.OBJECT_INFO, C.LATCHED_QOS)
         self.pub_image = self.create_publisher(Image, C.CAMERA_IMAGE, C.SENSOR_QOS)
@@ -167,7 +220,7 @@ class ArmDriver(Node):
 
         reentrant = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
-        self.create_timer(1.0 / float(p("state_rate")), self._publish_idle, callback_group=timers)
+        self.create_timer(1.0 / cfg.state_rate, self._publish_idle, callback_group=timers)
         self.create_timer(0.1, self._watchdog, callback_group=MutuallyExclusiveCallbackGroup())
         self._action = ActionServer(
             self,
@@ -187,67 +240,32 @@ class ArmDriver(Node):
             PushEpisode, C.EPISODES, self._on_episode, C.EPISODE_QOS, callback_group=reentrant
         )
         self.get_logger().info(
-            f"backend {p('backend')!r} ready (object {p('object_id')!r}, speed {p('speed')}); "
+            f"backend {cfg.backend!r} ready (object {cfg.object_id!r}, speed {cfg.speed}); "
             f"action {C.EXECUTE_PUSH}"
         )
 
     # -- parameters ------------------------------------------------------------------------
-    def _param(self, name: str) -> Any:
-        return self.get_parameter(name).value
+    def _adopt_speed(self, backend: ArmBackend, cfg: ArmDriverConfig) -> ArmDriverConfig:
+        """A backend given to the constructor keeps its own simulated speed: the ``speed``
+        parameter is set to it, so that a later change of the parameter is one."""
+        speed = getattr(backend, "speed", None)
+        if not isinstance(speed, int | float) or isinstance(speed, bool) or speed == cfg.speed:
+            return cfg
+        from rclpy.parameter import Parameter
 
-    def _katana_settings(self) -> dict[str, Any]:
-        """Settings of the katana backend given as parameters (unset ones keep its defaults)."""
-        p = self._param
-        out: dict[str, Any] = {}
-        if str(p("katana_url")):
-            out["url"] = str(p("katana_url"))
-        if math.isfinite(float(p("katana_pitch"))):
-            out["pitch"] = float(p("katana_pitch"))
-        base = list(p("katana_base_xyz"))
-        if len(base) == 3:
-            out["base_xyz"] = [float(v) for v in base]
-        if math.isfinite(float(p("katana_base_yaw"))):
-            out["base_yaw"] = float(p("katana_base_yaw"))
-        if float(p("katana_reply_timeout")) > 0:
-            out["reply_timeout"] = float(p("katana_reply_timeout"))
-        return out
+        self.set_parameters([Parameter("speed", value=float(speed))])  # before watch_config
+        self.config = replace(cfg, speed=float(speed)).check()
+        return self.config
 
-    @staticmethod
-    def _check_number(name: str, value: Any) -> None:
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float)
-            or not math.isfinite(value)
-        ):
-            raise ValidationError(f"parameter {name}: must be a finite number, got {value!r}")
-        if name in _POSITIVE and value <= 0:
-            raise ValidationError(f"parameter {name}: must be > 0, got {value!r}")
-        if name in _NON_NEGATIVE and value < 0:
-            raise ValidationError(f"parameter {name}: must be >= 0, got {value!r}")
-
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        for prm in params:
-            if prm.name in _POSITIVE + _NON_NEGATIVE:
-                try:
-                    self._check_number(prm.name, prm.value)
-                except ValidationError as exc:
-                    return SetParametersResult(successful=False, reason=str(exc))
-            elif prm.name not in ("publish_object_pose",):
-                return SetParametersResult(
-                    successful=False, reason=f"parameter {prm.name} is read-only at run time"
-                )
-        for prm in params:
-            if prm.name == "still_time":
-                self.still = float(prm.value)
-            elif prm.name == "episode_wait":
-                self.episode_wait = float(prm.value)
-            elif prm.name == "watchdog_timeout":
-                self.watchdog_timeout = float(prm.value)
-            elif prm.name == "publish_object_pose":
-                self.publish_object = bool(prm.value)
-            elif prm.name == "speed" and hasattr(self.backend, "speed"):
-                self.backend.speed = float(prm.value)
-        return SetParametersResult(successful=True)
+    def _apply(self, cfg: ArmDriverConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`); a backend without
+        a simulated ``speed`` (the real arm) refuses a change of it."""
+        if cfg.speed != self.config.speed:
+            if not hasattr(self.backend, "speed"):
+                name = getattr(self.backend, "name", type(self.backend).__name__)
+                raise ValidationError(f"speed: the {name} backend has no simulated speed to change")
+            self.backend.speed = cfg.speed
+        self.config = cfg
 
     # -- publishing ------------------------------------------------------------------------
     def _publish_sample(self, s: Sample) -> None:
@@ -263,9 +281,10 @@ class ArmDriver(Node):
                     velocity=s.joint_vel.tolist(),
                 )
             )
-        self.pub_tip.publish(pose_stamped(s.tip_pos, s.tip_quat, s.t, self.frame_id))
-        if self.publish_object and s.object_pos is not None and s.object_quat is not None:
-            self.pub_object.publish(pose_stamped(s.object_pos, s.object_quat, s.t, self.frame_id))
+        cfg = self.config
+        self.pub_tip.publish(pose_stamped(s.tip_pos, s.tip_quat, s.t, cfg.frame_id))
+        if cfg.publish_object_pose and s.object_pos is not None and s.object_quat is not None:
+            self.pub_object.publish(pose_stamped(s.object_pos, s.object_quat, s.t, cfg.frame_id))
         if s.image is not None:
             self._publish_image(s.t, s.image)
 
@@ -307,9 +326,10 @@ class ArmDriver(Node):
 
     # -- watchdog --------------------------------------------------------------------------
     def _watchdog(self) -> None:
-        if self._moving and time.monotonic() - self._last_sample_wall > self.watchdog_timeout:
+        timeout = self.config.watchdog_timeout
+        if self._moving and time.monotonic() - self._last_sample_wall > timeout:
             self._watchdog_reason = (
-                f"watchdog: no state from the backend for more than {self.watchdog_timeout:g} s"
+                f"watchdog: no state from the backend for more than {timeout:g} s"
             )
             self.get_logger().error(self._watchdog_reason + "; stopping the arm")
             self.backend.stop()
@@ -349,9 +369,9 @@ class ArmDriver(Node):
     def _execute(self, goal_handle: Any) -> ExecutePush.Result:
         goal = goal_handle.request
         result = ExecutePush.Result(success=False, message="", episode_index=-1)
-        if goal.frame_id not in ("", self.frame_id):
+        if goal.frame_id not in ("", self.config.frame_id):
             result.message = (
-                f"frame_id: unknown frame '{goal.frame_id}' (pushes are in '{self.frame_id}')"
+                f"frame_id: unknown frame '{goal.frame_id}' (pushes are in '{self.config.frame_id}')"
             )
             goal_handle.abort()
             return result
@@ -371,6 +391,7 @@ class ArmDriver(Node):
         start = np.array([goal.start.x, goal.start.y, goal.start.z])
         end = np.array([goal.end.x, goal.end.y, goal.end.z])
         duration = float(goal.duration)
+        still = self.config.still_time  # the whole push rests as long as it started with
         try:
             self.backend.check_line(start, end, duration)
         except LimitError as exc:
@@ -385,7 +406,7 @@ class ArmDriver(Node):
             "push_start": start.tolist(),
             "push_end": end.tolist(),
             "duration": duration,
-            "still_s": self.still,
+            "still_s": still,
             "push_id": push_id,
         }
         self._watchdog_reason = ""
@@ -416,7 +437,7 @@ class ArmDriver(Node):
                 goal_handle.publish_feedback(fb)
 
         try:
-            traj = self.backend.execute_line(start, end, duration, feedback, still=self.still)
+            traj = self.backend.execute_line(start, end, duration, feedback, still=still)
         except PushPredictError as exc:
             self._moving = False
             self._event(
@@ -447,7 +468,7 @@ class ArmDriver(Node):
         return result
 
     def _wait_episode(self, push_id: str) -> int:
-        deadline = time.monotonic() + self.episode_wait
+        deadline = time.monotonic() + self.config.episode_wait
         with self._episode_cv:
             while push_id not in self._episode_index:
                 left = deadline - time.monotonic()

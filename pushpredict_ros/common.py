@@ -74,16 +74,6 @@ SERVICE_QOS = QoSProfile(
 SENSOR_QOS = qos_profile_sensor_data
 
 
-def declarer(node: Any) -> Callable[..., Any]:
-    """``d(name, default, description)``: declare a parameter of ``node`` with its description."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    def declare(name: str, default: Any, description: str = "") -> Any:
-        return node.declare_parameter(name, default, ParameterDescriptor(description=description))
-
-    return declare
-
-
 def run_node(
     factory: Callable[[], Any], argv: Sequence[str] | None = None, *, threads: int = 4
 ) -> int:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,82 +40,123 @@ from pushpredict_ros import common as C
 from pushpredict_ros.clients import CallError, SuiteClient
 from pushpredict_ros.conversions import pose_msg
 from pushpredict_ros.model_store import latest_generation, load_generation
+from pushpredict_ros.params import (
+    NodeConfig,
+    check_choice,
+    check_count,
+    check_number,
+    check_text,
+    declare_config,
+    setting,
+    watch_config,
+)
 
 DEFAULT_BUDGET = 8
+
+
+@dataclass(frozen=True)
+class PlannerConfig(NodeConfig):
+    """The planner's parameters (``runtime`` ones may change while it runs; a goal in progress
+    keeps the values it started with, the next goal uses the new ones)."""
+
+    model_dir: str = setting(
+        "out/ros/models", "folder of model generations model_NNNN/",
+        fixed="chosen by whoever starts the node; its newest generation is loaded at every goal",
+    )
+    model: str = setting(
+        "", "model generation folder or file to plan with ('' = newest in model_dir)",
+        fixed="a path chosen by whoever starts the node, never by a peer at run time",
+    )
+    prefer: str = setting("KDEF-GA", "predictor of the generation to plan with (else the first)", runtime=True)
+    candidates: int = setting(64, "rollouts per planned push", runtime=True)
+    iterations: int = setting(2, "cross-entropy iterations per planned push", runtime=True)
+    max_budget: int = setting(20, "largest push budget a goal may ask for", runtime=True)
+    workspace_radius: float = setting(
+        2.0, "goals farther than this from the table origin are refused (m)", runtime=True
+    )
+    pose_timeout: float = setting(10.0, "s to wait for the object pose after a push", runtime=True)
+    cone_deg: float = setting(360.0, "full angle of allowed push directions around axis_deg", runtime=True)
+    axis_deg: float = setting(0.0, "centre of the allowed push directions (deg, in axis_frame)", runtime=True)
+    axis_frame: str = setting(
+        "table", "frame of axis_deg: 'table' or 'object' (from the object's body x axis)", runtime=True
+    )
+
+    def check(self) -> PlannerConfig:
+        check_text("model_dir", self.model_dir)
+        if not isinstance(self.prefer, str) or len(self.prefer) > 200:
+            raise ValidationError(f"prefer: must be a predictor name of at most 200 characters, got {self.prefer!r}")
+        check_count("candidates", self.candidates, 4, 4096)
+        check_count("iterations", self.iterations, 1, 20)
+        if self.candidates // self.iterations < 4:
+            raise ValidationError(
+                f"candidates: {self.candidates} over {self.iterations} iterations, fewer than 4 per iteration"
+            )
+        check_count("max_budget", self.max_budget, 1, 100)
+        check_number("workspace_radius", self.workspace_radius, 0.0, 10.0, lo_open=True)
+        check_number("pose_timeout", self.pose_timeout, 0.1, 600.0)
+        check_number("cone_deg", self.cone_deg, 0.0, 360.0, lo_open=True)
+        check_number("axis_deg", self.axis_deg, -360.0, 360.0)
+        check_choice("axis_frame", self.axis_frame, ("table", "object"))
+        self.settings()
+        return self
+
+    def settings(self) -> PlannerSettings:
+        """The planner settings of :func:`pushpredict_core.planner.plan_push` (checked)."""
+        return PlannerSettings(
+            candidates=self.candidates, iterations=self.iterations, cone_deg=self.cone_deg,
+            axis_deg=self.axis_deg, axis_in_object=self.axis_frame == "object", rate_hz=RECORD_HZ,
+        ).check()
 
 
 class PlannerNode(Node):
     """Serves PushToGoal (see the module docstring)."""
 
-    def __init__(self) -> None:
-        super().__init__("planner")
-        d = C.declarer(self)
-        d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
-        d("model", "", "model generation folder or file to plan with ('' = newest in model_dir)")
-        d("prefer", "KDEF-GA", "predictor of the generation to plan with (else the first)")
-        d("candidates", 64, "rollouts per planned push")
-        d("iterations", 2, "cross-entropy iterations per planned push")
-        d("max_budget", 20, "largest push budget a goal may ask for")
-        d("workspace_radius", 2.0, "goals farther than this from the table origin are refused (m)")
-        d("pose_timeout", 10.0, "s to wait for the object pose after a push")
-        d("cone_deg", 360.0, "full angle of allowed push directions around axis_deg")
-        d("axis_deg", 0.0, "centre of the allowed push directions (deg, in axis_frame)")
-        d("axis_frame", "table", "frame of axis_deg: 'table' or 'object' (from the object's body x axis)")
-        g = self.get_parameter
-        self.model_dir = Path(str(g("model_dir").value))
-        self.model_arg = str(g("model").value)
-        self.prefer = str(g("prefer").value)
-        self.max_budget = int(g("max_budget").value)
-        self.workspace = float(g("workspace_radius").value)
-        self.pose_timeout = float(g("pose_timeout").value)
-        if not (1 <= self.max_budget <= 100):
-            raise ValidationError(f"planner: max_budget must be in [1, 100], got {self.max_budget}")
-        if not (0.0 < self.workspace <= 10.0):
-            raise ValidationError(f"planner: workspace_radius must be in (0, 10] m, got {self.workspace}")
-        if not (0.1 <= self.pose_timeout <= 600.0):
-            raise ValidationError(f"planner: pose_timeout must be in [0.1, 600] s, got {self.pose_timeout}")
-        frame = str(g("axis_frame").value)
-        if frame not in ("table", "object"):
-            raise ValidationError(f"planner: axis_frame must be 'table' or 'object', got {frame!r}")
-        self.settings = PlannerSettings(candidates=int(g("candidates").value), iterations=int(g("iterations").value),
-                                        cone_deg=float(g("cone_deg").value), axis_deg=float(g("axis_deg").value),
-                                        axis_in_object=frame == "object", rate_hz=RECORD_HZ).check()
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("planner", **kwargs)
+        self.config = declare_config(self, PlannerConfig)
+        watch_config(self, lambda: self.config, self._apply)
+        self.model_dir = Path(self.config.model_dir)
         self._busy = threading.Lock()
-        self.client = SuiteClient(name="planner_client")
+        self.client = SuiteClient(context=kwargs.get("context"), name="planner_client")
         ActionServer(self, PushToGoal, C.PUSH_TO_GOAL, execute_callback=self._execute,
                      goal_callback=lambda _g: GoalResponse.ACCEPT, cancel_callback=lambda _h: CancelResponse.ACCEPT,
                      callback_group=ReentrantCallbackGroup())
         self.get_logger().info(f"serving {C.PUSH_TO_GOAL}")
 
+    def _apply(self, cfg: PlannerConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`): the next goal uses it."""
+        self.config = cfg
+
     def close(self) -> None:
         self.client.close()
 
     # -- model -----------------------------------------------------------------------------
-    def _model(self, object_id: str, shape: Any) -> tuple[Predictor, float]:
-        path = Path(self.model_arg) if self.model_arg else latest_generation(self.model_dir)
+    def _model(self, object_id: str, shape: Any, cfg: PlannerConfig) -> tuple[Predictor, float]:
+        path = Path(cfg.model) if cfg.model else latest_generation(self.model_dir)
         if path is None or not Path(path).exists():
             raise ValidationError(f"no model to plan with in {self.model_dir} (train one first)")
         models = load_generation(path)
-        names = [n for n in models if n.split("@", 1)[0] == self.prefer] or list(models)
+        names = [n for n in models if n.split("@", 1)[0] == cfg.prefer] or list(models)
         model = models[names[0]]
         if hasattr(model, "for_shape"):
             model = model.for_shape(object_id, shape)
         return model, float(getattr(model, "finger_radius", 0.015))
 
     # -- the action ------------------------------------------------------------------------
-    def _goal(self, req: Any) -> tuple[Goal, int]:
+    def _goal(self, req: Any, cfg: PlannerConfig) -> tuple[Goal, int]:
         vals = [req.x, req.y, req.yaw, req.tol_pos, req.tol_yaw]
         if not all(np.isfinite(v) for v in vals):
             raise ValidationError("goal values must be finite (NaN or infinity given)")
-        if float(np.hypot(req.x, req.y)) > self.workspace:
-            raise ValidationError(f"goal ({req.x:.3f}, {req.y:.3f}) lies outside the {self.workspace} m workspace")
+        workspace = cfg.workspace_radius
+        if float(np.hypot(req.x, req.y)) > workspace:
+            raise ValidationError(f"goal ({req.x:.3f}, {req.y:.3f}) lies outside the {workspace} m workspace")
         budget = int(req.budget) or DEFAULT_BUDGET
-        if not (1 <= budget <= self.max_budget):
+        if not (1 <= budget <= cfg.max_budget):
             given = f"{req.budget}" + (f" (0 = the default {DEFAULT_BUDGET})" if req.budget == 0 else "")
-            raise ValidationError(f"budget must be in [1, {self.max_budget}], got {given}")
+            raise ValidationError(f"budget must be in [1, {cfg.max_budget}], got {given}")
         goal = Goal(x=float(req.x), y=float(req.y), yaw=float(req.yaw) if req.use_yaw else None,
                     tol_pos=float(req.tol_pos) or 0.02, tol_yaw=float(req.tol_yaw) or float(np.radians(10.0)))
-        return goal.check(self.workspace), budget
+        return goal.check(workspace), budget
 
     def _execute(self, handle: Any) -> PushToGoal.Result:
         result = PushToGoal.Result(success=False, message="", pushes=0)
@@ -135,13 +177,14 @@ class PlannerNode(Node):
         return result
 
     def _run(self, handle: Any, result: PushToGoal.Result) -> PushToGoal.Result:
-        goal, budget = self._goal(handle.request)
-        object_id, shape = self.client.object_shape(timeout=self.pose_timeout)
-        model, radius = self._model(object_id, shape)
-        rng = np.random.default_rng(self.settings.seed)
+        cfg = self.config  # the whole goal runs with the parameters it started with
+        settings = cfg.settings()
+        goal, budget = self._goal(handle.request, cfg)
+        object_id, shape = self.client.object_shape(timeout=cfg.pose_timeout)
+        model, radius = self._model(object_id, shape, cfg)
+        rng = np.random.default_rng(settings.seed)
         try:  # a pose older than pose_timeout is not acted on (the tracker may have lost the object)
-            pose = self.client.object_pose(timeout=self.pose_timeout,
-                                           newer_than=time.monotonic() - self.pose_timeout)
+            pose = self.client.object_pose(timeout=cfg.pose_timeout, newer_than=time.monotonic() - cfg.pose_timeout)
         except CallError:
             result.message = "lost the object pose"
             handle.abort()
@@ -151,13 +194,13 @@ class PlannerNode(Node):
                 break
             if handle.is_cancel_requested:
                 return self._cancelled(handle, result, pose, goal)
-            plan = plan_push(model, shape, pose[0], pose[1], goal, finger_radius=radius, settings=self.settings,
+            plan = plan_push(model, shape, pose[0], pose[1], goal, finger_radius=radius, settings=settings,
                              rng=rng)
-            if not self._push(handle, plan):
+            if not self._push(handle, plan, settings.speed):
                 return self._cancelled(handle, result, pose, goal)
             t_done = time.monotonic()
             try:
-                pose = self.client.object_pose(timeout=self.pose_timeout, newer_than=t_done)
+                pose = self.client.object_pose(timeout=cfg.pose_timeout, newer_than=t_done)
             except CallError:
                 result.pushes = i + 1
                 result.message = "lost the object pose"
@@ -180,9 +223,10 @@ class PlannerNode(Node):
             handle.abort()
         return result
 
-    def _push(self, handle: Any, plan: PlannedPush) -> bool:
-        """Execute ``plan`` on the arm; stop the arm and return False if the goal is cancelled meanwhile."""
-        duration = float(np.linalg.norm(plan.end - plan.start)) / self.settings.speed
+    def _push(self, handle: Any, plan: PlannedPush, speed: float) -> bool:
+        """Execute ``plan`` at ``speed`` m/s on the arm; stop the arm and return False if the goal is
+        cancelled meanwhile."""
+        duration = float(np.linalg.norm(plan.end - plan.start)) / speed
         box: dict[str, Any] = {}
 
         def run() -> None:

@@ -83,10 +83,85 @@ from pushpredict_ros.model_store import (
     latest_generation,
     load_generation,
 )
+from pushpredict_ros.params import (
+    NodeConfig,
+    check_count,
+    check_number,
+    check_text,
+    declare_config,
+    setting,
+    watch_config,
+)
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 #: Most model files a generation folder may hold.
 MAX_MODELS_PER_GENERATION = 64
+
+
+#: Largest seed: ``seed + 1`` seeds the sampled rollouts and must stay an int64.
+MAX_SEED = 2**63 - 2
+
+
+@dataclass(frozen=True)
+class PredictorConfig(NodeConfig):
+    """The predictor's parameters (``runtime`` ones may change while it serves).
+
+    Limits, the default object, the fallback baseline, the seed and the drawing of markers
+    apply from the next request on; which model answers is changed with ``load_model``, and
+    the step rate is the models' own (both read at start-up).
+    """
+
+    model_dir: str = setting(
+        "out/ros/models", "folder of model generations model_NNNN/",
+        fixed="load_model loads models by name from this folder",
+    )
+    model: str = setting(
+        "", "model to load at start ('' = newest in model_dir)",
+        fixed="load another model with the load_model service",
+    )
+    predictor: str = setting(
+        "", "which predictor of a generation answers ('' = its first)",
+        fixed="applies when a model loads; a request's model_name picks a predictor per call",
+    )
+    fallback: str = setting("attached", "baseline before any model: 'attached' or 'static'", runtime=True)
+    object_id: str = setting("box", "object of requests that name none", runtime=True)
+    max_horizon: int = setting(3000, "largest accepted horizon (steps)", runtime=True)
+    workspace_radius: float = setting(
+        2.0, "m: positions farther from the table origin are refused", runtime=True
+    )
+    max_push_duration: float = setting(600.0, "s: longest push (motion time) accepted", runtime=True)
+    max_path_poses: int = setting(10000, "most poses of a request's finger_path", runtime=True)
+    rate: float = setting(RECORD_HZ, "Hz: prediction step rate", fixed="the step rate the models were trained at")
+    still_time: float = setting(
+        STILL_S, "s the finger rests at both ends of a push given by parameters", runtime=True
+    )
+    seed: int = setting(0, "seed of the predictors' sampling", runtime=True)
+    marker_every: int = setting(15, "steps between drawn object outlines", runtime=True)
+    max_candidates: int = setting(64, "most candidate pushes of one PredictPushes request", runtime=True)
+    max_samples: int = setting(
+        16, "most sampled rollouts per candidate of a PredictPushes request", runtime=True
+    )
+    object_pose_topic: str = setting(
+        C.OBJECT_POSE, "input topic, object PoseStamped (used when a request has no initial pose)"
+    )
+
+    def check(self) -> PredictorConfig:
+        check_text("model_dir", self.model_dir)
+        if self.fallback not in ("static", "attached"):
+            raise ValidationError(f"fallback: '{self.fallback}' must be 'static' or 'attached'")
+        check_text("object_id", self.object_id, max_len=200)
+        check_count("max_horizon", self.max_horizon, 1, 1_000_000)
+        check_number("workspace_radius", self.workspace_radius, 0.0, 100.0, lo_open=True)
+        check_number("max_push_duration", self.max_push_duration, 0.0, 86400.0, lo_open=True)
+        check_count("max_path_poses", self.max_path_poses, 2, 1_000_000)
+        check_number("rate", self.rate, 0.0, 1000.0, lo_open=True)
+        check_number("still_time", self.still_time, 0.0, 60.0)
+        check_count("seed", self.seed, 0, MAX_SEED)
+        check_count("marker_every", self.marker_every, 1, 1_000_000)
+        check_count("max_candidates", self.max_candidates, 1, 4096)
+        check_count("max_samples", self.max_samples, 0, 256)
+        check_text("object_pose_topic", self.object_pose_topic)
+        return self
 
 
 @dataclass(frozen=True)
@@ -152,60 +227,10 @@ class PredictorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("predictor", **kwargs)
-        d = C.declarer(self)
-        d("model_dir", "out/ros/models", "folder of model generations model_NNNN/")
-        d("model", "", "model to load at start ('' = newest in model_dir)")
-        d("predictor", "", "which predictor of a generation answers ('' = its first)")
-        d("fallback", "attached", "baseline before any model: 'attached' or 'static'")
-        d("object_id", "box", "object of requests that name none")
-        d("max_horizon", 3000, "largest accepted horizon (steps)")
-        d("workspace_radius", 2.0, "m: positions farther from the table origin are refused")
-        d("max_push_duration", 600.0, "s: longest push (motion time) accepted")
-        d("max_path_poses", 10000, "most poses of a request's finger_path")
-        d("rate", RECORD_HZ, "Hz: prediction step rate")
-        d("still_time", STILL_S, "s the finger rests at both ends of a push given by parameters")
-        d("seed", 0, "seed of the predictors' sampling")
-        d("marker_every", 15, "steps between drawn object outlines")
-        d("max_candidates", 64, "most candidate pushes of one PredictPushes request")
-        d("max_samples", 16, "most sampled rollouts per candidate of a PredictPushes request")
-        d(
-            "object_pose_topic",
-            C.OBJECT_POSE,
-            "input topic, object PoseStamped (used when a request has no initial pose)",
-        )
-        g = self.get_parameter
-        self.model_dir = Path(str(g("model_dir").value))
-        self.prefer = str(g("predictor").value)
-        self.fallback = str(g("fallback").value)
-        if self.fallback not in ("static", "attached"):
-            raise ValidationError(
-                f"parameter fallback: '{self.fallback}' must be 'static' or 'attached'"
-            )
-        self.object_id = str(g("object_id").value)
-        self.max_horizon = int(g("max_horizon").value)
-        self.rate = float(g("rate").value)
-        self.still = float(g("still_time").value)
-        self.seed = int(g("seed").value)
-        self.marker_every = int(g("marker_every").value)
-        self.workspace_radius = float(g("workspace_radius").value)
-        self.max_push_duration = float(g("max_push_duration").value)
-        self.max_path_poses = int(g("max_path_poses").value)
-        self.max_candidates = int(g("max_candidates").value)
-        self.max_samples = int(g("max_samples").value)
-        if not 1 <= self.max_candidates <= 4096 or not 0 <= self.max_samples <= 256:
-            raise ValidationError(
-                "parameters max_candidates and max_samples: must be in [1, 4096] and [0, 256]"
-            )
-        if self.max_horizon < 1 or not 0 < self.rate <= 1000:
-            raise ValidationError("parameters max_horizon and rate: must be positive (rate <= 1000 Hz)")
-        if not 0 < self.workspace_radius <= 100 or not 0 < self.max_push_duration <= 86400:
-            raise ValidationError(
-                "parameters workspace_radius and max_push_duration: must be in (0, 100] m and (0, 86400] s"
-            )
-        if not 2 <= self.max_path_poses <= 1_000_000 or not 0 <= self.still <= 60:
-            raise ValidationError(
-                "parameters max_path_poses and still_time: must be in [2, 1e6] and [0, 60] s"
-            )
+        self.config = declare_config(self, PredictorConfig)
+        cfg = self.config
+        watch_config(self, lambda: self.config, self._apply)
+        self.model_dir = Path(cfg.model_dir)
         self._lock = threading.Lock()
         self._active: ActiveModel | None = None
         self._shapes: dict[str, Shape] = {}
@@ -222,7 +247,7 @@ class PredictorNode(Node):
         state = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
             PoseStamped,
-            str(g("object_pose_topic").value),
+            cfg.object_pose_topic,
             self._on_object_pose,
             C.STATE_QOS,
             callback_group=state,
@@ -238,20 +263,25 @@ class PredictorNode(Node):
         self.pub_candidates = self.create_publisher(
             MarkerArray, C.CANDIDATE_MARKERS, C.PREDICTION_QOS
         )
-        start = str(g("model").value) or latest_generation(self.model_dir)
+        start = cfg.model or latest_generation(self.model_dir)
         if start:
             try:
                 self.load(str(start), allow_path=True)
             except PushPredictError as exc:
                 self.get_logger().error(
-                    f"model {start}: not loaded ({exc}); using the {self.fallback} baseline"
+                    f"model {start}: not loaded ({exc}); using the {self.config.fallback} baseline"
                 )
         with self._lock:
             active = self._active
         self.get_logger().info(
             f"serving {C.PREDICT_PUSH} with "
-            + (f"model {active.name}" if active else f"the {self.fallback} baseline")
+            + (f"model {active.name}" if active else f"the {self.config.fallback} baseline")
         )
+
+    def _apply(self, cfg: PredictorConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`): requests read the
+        new values from then on (each check reads its limit once)."""
+        self.config = cfg
 
     # -- inputs ----------------------------------------------------------------------------
     def _on_object_pose(self, msg: PoseStamped) -> None:
@@ -260,7 +290,7 @@ class PredictorNode(Node):
             n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
             if not (np.all(np.isfinite(p)) and abs(n - 1.0) <= 1e-3):
                 return  # not a pose (NaN, non-unit quaternion): keep the last good one
-            if float(np.linalg.norm(p)) > self.workspace_radius:
+            if float(np.linalg.norm(p)) > self.config.workspace_radius:
                 return
             self._object_pose = (p, q / n, stamp_to_sec(msg.header.stamp))
 
@@ -307,8 +337,9 @@ class PredictorNode(Node):
         """Load a generation and make it active (loading outside the lock, swap under it)."""
         path = self.resolve(name, allow_path=allow_path)
         models = load_generation(path)
-        kinds = [n for n in models if _kind(n) == self.prefer]
-        default = self.prefer if self.prefer in models else (kinds or list(models))[0]
+        prefer = self.config.predictor
+        kinds = [n for n in models if _kind(n) == prefer]
+        default = prefer if prefer in models else (kinds or list(models))[0]
         active = ActiveModel(path.name, models, default)
         with self._lock:
             self._active = active
@@ -340,7 +371,7 @@ class PredictorNode(Node):
         resp.active = active.name if active is not None else ""
         resp.success = True
         resp.message = f"{len(names)} model(s)" + (
-            "" if active else f"; none active: {self.fallback} baseline"
+            "" if active else f"; none active: {self.config.fallback} baseline"
         )
         return resp
 
@@ -374,9 +405,10 @@ class PredictorNode(Node):
             picked = self._pick(active, _kind(active.default), object_id)
             if picked is not None:
                 return picked
+        fallback = self.config.fallback
         return (
-            _baseline(self.fallback, object_id, self._shape(object_id)),
-            f"no trained model for '{object_id}' yet: baseline '{self.fallback}'",
+            _baseline(fallback, object_id, self._shape(object_id)),
+            f"no trained model for '{object_id}' yet: baseline '{fallback}'",
         )
 
     def _pick(
@@ -414,11 +446,11 @@ class PredictorNode(Node):
     def _check_position(self, p: np.ndarray, what: str) -> None:
         a = np.atleast_2d(p)
         big = float(np.max(np.abs(a)))  # first, so that the norm cannot overflow
-        r = big if big > self.workspace_radius else float(np.max(np.linalg.norm(a, axis=-1)))
-        if r > self.workspace_radius:
+        radius = self.config.workspace_radius
+        r = big if big > radius else float(np.max(np.linalg.norm(a, axis=-1)))
+        if r > radius:
             raise ValidationError(
-                f"{what}: {r:.4g} m from the table origin, beyond workspace_radius "
-                f"{self.workspace_radius:g} m"
+                f"{what}: {r:.4g} m from the table origin, beyond workspace_radius {radius:g} m"
             )
 
     def _initial_pose(self, ip: PoseStamped) -> tuple[np.ndarray, np.ndarray, float, bool]:
@@ -456,13 +488,12 @@ class PredictorNode(Node):
         """Validate a request into a :class:`Query`; raises ValidationError with the reason."""
         if req.horizon < 0:
             raise ValidationError(f"horizon: must be >= 0 (0 = default), got {req.horizon}")
-        if req.horizon > self.max_horizon:
-            raise ValidationError(
-                f"horizon: {req.horizon} steps is above max_horizon {self.max_horizon}"
-            )
+        max_horizon = self.config.max_horizon
+        if req.horizon > max_horizon:
+            raise ValidationError(f"horizon: {req.horizon} steps is above max_horizon {max_horizon}")
         if len(req.object_id) > 200 or len(req.model_name) > 255:
             raise ValidationError("object_id / model_name: too long")
-        object_id = req.object_id or self.object_id
+        object_id = req.object_id or self.config.object_id
         self._shape(object_id)
         op, oq, t0, seen = self._initial_pose(req.initial_object_pose)
         if req.finger_path.poses:
@@ -474,16 +505,17 @@ class PredictorNode(Node):
         return Query(fp, fq, op, oq, t0, object_id, seen)
 
     def _finger_from_push(self, msg: Any, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        push = push_from_parameters(msg, still=self.still)
-        if push.duration > self.max_push_duration:
+        cfg = self.config
+        push = push_from_parameters(msg, still=cfg.still_time)
+        if push.duration > cfg.max_push_duration:
             raise ValidationError(
                 f"push.duration: {push.duration:.4g} s is above max_push_duration "
-                f"{self.max_push_duration:g} s"
+                f"{cfg.max_push_duration:g} s"
             )
         self._check_position(push.start, "push.start")
         self._check_position(push.end, "push: end point (start + length * direction)")
         h = horizon or self._steps(push.total, "push (1 + duration + 1 s)")
-        fp = planned_finger_path(push, h, self.rate)
+        fp = planned_finger_path(push, h, cfg.rate)
         return fp, np.tile(IDENTITY, (h + 1, 1))
 
     def parse_many(self, req: PredictPushes.Request) -> BatchQuery:
@@ -494,22 +526,21 @@ class PredictorNode(Node):
         n = len(paths) or len(pushes)
         if n == 0:
             raise ValidationError("candidates: none given (N = 0); give finger_paths or pushes")
-        if n > self.max_candidates:
+        cfg = self.config
+        if n > cfg.max_candidates:
+            raise ValidationError(f"candidates: {n} given, above max_candidates {cfg.max_candidates}")
+        if not 0 <= req.samples <= cfg.max_samples:
             raise ValidationError(
-                f"candidates: {n} given, above max_candidates {self.max_candidates}"
+                f"samples: must be in [0, max_samples {cfg.max_samples}], got {req.samples}"
             )
-        if not 0 <= req.samples <= self.max_samples:
+        if req.horizon < 0 or req.horizon > cfg.max_horizon:
             raise ValidationError(
-                f"samples: must be in [0, max_samples {self.max_samples}], got {req.samples}"
-            )
-        if req.horizon < 0 or req.horizon > self.max_horizon:
-            raise ValidationError(
-                f"horizon: must be in [0, max_horizon {self.max_horizon}] (0 = the longest "
+                f"horizon: must be in [0, max_horizon {cfg.max_horizon}] (0 = the longest "
                 f"candidate), got {req.horizon}"
             )
         if len(req.object_id) > 200 or len(req.model_name) > 255:
             raise ValidationError("object_id / model_name: too long")
-        object_id = req.object_id or self.object_id
+        object_id = req.object_id or cfg.object_id
         ids = list(req.candidate_object_ids)
         if ids:
             if len(ids) != n:
@@ -559,19 +590,19 @@ class PredictorNode(Node):
 
     def _steps(self, duration: float, what: str) -> int:
         """Steps covering ``duration`` s at ``rate`` (at least 1), within ``max_horizon``."""
-        steps = duration * self.rate
-        if not steps <= self.max_horizon + 1e-9:
+        cfg = self.config
+        steps = duration * cfg.rate
+        if not steps <= cfg.max_horizon + 1e-9:
             raise ValidationError(
-                f"{what}: {duration:.4g} s is {steps:.4g} steps at {self.rate:g} Hz, above "
-                f"max_horizon {self.max_horizon} (give a horizon to predict its start)"
+                f"{what}: {duration:.4g} s is {steps:.4g} steps at {cfg.rate:g} Hz, above "
+                f"max_horizon {cfg.max_horizon} (give a horizon to predict its start)"
             )
         return max(1, int(np.floor(steps + 1e-9)))
 
     def _finger_from_path(self, path: PathMsg, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-        if len(path.poses) > self.max_path_poses:
-            raise ValidationError(
-                f"finger_path: {len(path.poses)} poses, above max_path_poses {self.max_path_poses}"
-            )
+        limit = self.config.max_path_poses
+        if len(path.poses) > limit:
+            raise ValidationError(f"finger_path: {len(path.poses)} poses, above max_path_poses {limit}")
         arr = path_arrays(path)
         bad = sorted({f[:100] for f in arr.frames if f not in ("", C.TABLE_FRAME)})
         if bad:
@@ -600,7 +631,7 @@ class PredictorNode(Node):
         duration = float(arr.stamps[-1] - arr.stamps[0])
         h = horizon or self._steps(duration, "finger_path")
         grid = np.minimum(
-            arr.stamps[0] + np.arange(h + 1) / self.rate, arr.stamps[-1]
+            arr.stamps[0] + np.arange(h + 1) / self.config.rate, arr.stamps[-1]
         )  # then hold the last pose
         return interpolate_poses(arr.stamps, arr.pos, arr.quat / n[:, None], grid)
 
@@ -609,6 +640,7 @@ class PredictorNode(Node):
     ) -> PredictPush.Response:
         t_start = time.perf_counter()
         try:
+            seed = self.config.seed
             q = self.parse(req)
             model, what = self._choose(req.model_name, q.object_id)
             pos, quat, conf = model.rollout(
@@ -616,12 +648,12 @@ class PredictorNode(Node):
                 q.finger_quat,
                 q.object_pos,
                 q.object_quat,
-                rng=np.random.default_rng(self.seed),
+                rng=np.random.default_rng(seed),
             )
         except Exception as exc:  # a request never stops the node
             return self._refused(resp, exc, "predict_push", t_start)
         pos, quat, conf = pos[0], quat[0], conf[0]
-        stamps = q.t0 + np.arange(pos.shape[0]) / self.rate
+        stamps = q.t0 + np.arange(pos.shape[0]) / self.config.rate
         resp.predicted_path = path_msg(pos, quat, stamps)
         resp.confidence = [float(c) for c in conf]
         resp.success = True
@@ -654,20 +686,21 @@ class PredictorNode(Node):
         resp.best = -1
         note = ""
         try:
+            seed = self.config.seed
             q = self.parse_many(req)
             model, what = self._choose(req.model_name, q.object_id)
             n = q.finger_pos.shape[0]
             op = np.tile(q.object_pos, (n, 1))
             oq = np.tile(q.object_quat, (n, 1))
             pos, quat, conf = model.rollout(
-                q.finger_pos, q.finger_quat, op, oq, rng=np.random.default_rng(self.seed)
+                q.finger_pos, q.finger_quat, op, oq, rng=np.random.default_rng(seed)
             )
             pstd = rstd = None
             if q.samples > 0:
                 if getattr(model, "samples", False):
                     sp, sq, _sc = sampled_rollouts(
                         model, q.finger_pos, q.finger_quat, op, oq, q.samples,
-                        rng=np.random.default_rng(self.seed + 1),
+                        rng=np.random.default_rng(seed + 1),
                     )
                     pstd, rstd = spread(sp, sq)
                 else:
@@ -675,7 +708,7 @@ class PredictorNode(Node):
         except Exception as exc:  # a request never stops the node
             return self._refused(resp, exc, "predict_pushes", t_start)
         steps = pos.shape[1]
-        stamps = q.t0 + np.arange(steps) / self.rate
+        stamps = q.t0 + np.arange(steps) / self.config.rate
         resp.predicted_paths = [path_msg(pos[i], quat[i], stamps) for i in range(n)]
         resp.steps = int(steps)
         resp.confidence = conf.ravel().tolist()
@@ -727,7 +760,7 @@ class PredictorNode(Node):
         self.pub_pred.publish(msg)
         self.pub_markers.publish(
             outline_markers(
-                model.shape_, pos, quat, stamp=sec_to_stamp(q.t0), every=self.marker_every
+                model.shape_, pos, quat, stamp=sec_to_stamp(q.t0), every=self.config.marker_every
             )
         )
 

@@ -36,7 +36,6 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
@@ -46,14 +45,20 @@ from std_srvs.srv import Trigger
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_ros import common as C
 from pushpredict_ros.conversions import pose_stamped, stamp_to_sec
+from pushpredict_ros.params import (
+    NodeConfig,
+    check_count,
+    check_number,
+    check_text,
+    declare_config,
+    setting,
+    watch_config,
+)
 from pushpredict_ros.tracking.calibration import BoardSpec, board_on_table, estimate_camera_in_table
 from pushpredict_ros.tracking.images import image_from_buffer
 from pushpredict_ros.tracking.markers import MarkerLayout, load_layout, rig_layout
 from pushpredict_ros.tracking.se3 import pose_matrix, to_pq
 from pushpredict_ros.tracking.tracker import REFINEMENTS, PoseTracker, TrackResult, TrackState
-
-#: Parameters that may change while the node runs (the others are read at start-up).
-RUNTIME = ("camera_in_table", "max_reproj_px", "corner_refinement", "warn_throttle_s")
 
 
 def parse_extrinsics(value: Sequence[Any]) -> np.ndarray:
@@ -70,36 +75,88 @@ def parse_extrinsics(value: Sequence[Any]) -> np.ndarray:
     return pose_matrix(v[:3], v[3:] / n)
 
 
+#: Fields that make the worker rebuild its :class:`PoseTracker` when they change.
+TRACKER_FIELDS = ("camera_in_table", "max_reproj_px", "corner_refinement")
+
+
 @dataclass(frozen=True)
-class TrackerSettings:
-    """Run-time tracker settings copied from the node's parameters (validated)."""
+class TrackerConfig(NodeConfig):
+    """The pose tracker's parameters (``runtime`` ones may change while it runs: the camera pose,
+    the outlier threshold and the corner refinement apply from the next processed frame)."""
 
-    camera_in_table: np.ndarray
-    max_reproj_px: float
-    corner_refinement: str
-    warn_throttle_s: float
+    object_id: str = setting(
+        "box", "object tracked; its rig_sim marker layout is used unless layout_file is set",
+        fixed="the marker layout is loaded at start-up",
+    )
+    layout_file: str = setting(
+        "", "marker layout JSON (pushpredict_ros.tracking.markers format)",
+        fixed="the marker layout is loaded at start-up",
+    )
+    image_topic: str = setting(C.CAMERA_IMAGE, "sensor_msgs/Image input")
+    camera_info_topic: str = setting(C.CAMERA_INFO, "sensor_msgs/CameraInfo input")
+    pose_topic: str = setting(C.OBJECT_POSE, "geometry_msgs/PoseStamped output (table frame)")
+    state_topic: str = setting(C.TRACK_STATE, "std_msgs/String JSON track state output")
+    frame_id: str = setting(C.TABLE_FRAME, "frame id of the published poses")
+    camera_in_table: tuple[float, ...] = setting(
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        "camera (OpenCV optical frame) pose in the table frame: x y z qx qy qz qw",
+        runtime=True,
+    )
+    max_reproj_px: float = setting(
+        3.0, "per-marker RMS reprojection error above which a marker is an outlier, px", runtime=True
+    )
+    corner_refinement: str = setting("edges", "corner refinement: edges (unbiased) or subpix", runtime=True)
+    warn_throttle_s: float = setting(5.0, "seconds between two warnings of the same kind", runtime=True)
+    calibration_frames: int = setting(5, "images used by the calibrate service")
+    calibration_timeout_s: float = setting(10.0, "seconds the calibrate service waits for its images")
+    board_markers_x: int = setting(4, "calibration board: markers per row")
+    board_markers_y: int = setting(3, "calibration board: markers per column")
+    board_marker_length: float = setting(0.05, "calibration board: marker side, m")
+    board_marker_separation: float = setting(0.01, "calibration board: gap between markers, m")
+    board_dictionary: str = setting("DICT_4X4_50", "calibration board: ArUco dictionary")
+    board_first_id: int = setting(20, "calibration board: id of the first marker")
+    board_pose: tuple[float, ...] = setting(
+        [0.0, 0.0, 0.0], "calibration board origin on the table: x y (m) yaw (rad)"
+    )
 
-    @staticmethod
-    def from_values(values: dict[str, Any]) -> TrackerSettings:
-        """Validate parameter values; raises :class:`ValidationError` naming the parameter."""
-        ext = parse_extrinsics(values["camera_in_table"])
-        mr = values["max_reproj_px"]
-        if isinstance(mr, bool) or not isinstance(mr, (int, float)) or not math.isfinite(mr) or mr <= 0:
-            raise ValidationError(f"max_reproj_px: must be a positive number, got {mr!r}")
-        ref = values["corner_refinement"]
-        if ref not in REFINEMENTS:
-            raise ValidationError(f"corner_refinement: expected one of {REFINEMENTS}, got {ref!r}")
-        wt = values["warn_throttle_s"]
-        if isinstance(wt, bool) or not isinstance(wt, (int, float)) or not math.isfinite(wt) or wt < 0:
-            raise ValidationError(f"warn_throttle_s: must be a number >= 0, got {wt!r}")
-        return TrackerSettings(ext, float(mr), str(ref), float(wt))
+    def check(self) -> TrackerConfig:
+        if not self.layout_file and not self.object_id:
+            raise ValidationError("object_id: empty (set object_id or layout_file)")
+        for name in ("image_topic", "camera_info_topic", "pose_topic", "state_topic", "frame_id"):
+            check_text(name, getattr(self, name))
+        parse_extrinsics(self.camera_in_table)
+        check_number("max_reproj_px", self.max_reproj_px, 0.0, 1000.0, lo_open=True)
+        if self.corner_refinement not in REFINEMENTS:
+            raise ValidationError(
+                f"corner_refinement: expected one of {REFINEMENTS}, got {self.corner_refinement!r}"
+            )
+        check_number("warn_throttle_s", self.warn_throttle_s, 0.0, 3600.0)
+        check_count("calibration_frames", self.calibration_frames, 1, 1000)
+        check_number("calibration_timeout_s", self.calibration_timeout_s, 0.0, 3600.0, lo_open=True)
+        check_count("board_markers_x", self.board_markers_x, 1, 100)
+        check_count("board_markers_y", self.board_markers_y, 1, 100)
+        check_number("board_marker_length", self.board_marker_length, 0.0, 1.0, lo_open=True)
+        check_number("board_marker_separation", self.board_marker_separation, 0.0, 1.0)
+        self.board().grid_board()  # the dictionary and the ids
+        self.board_in_table()
+        return self
+
+    def board(self) -> BoardSpec:
+        """The calibration board."""
+        return BoardSpec(self.board_markers_x, self.board_markers_y, self.board_marker_length,
+                         self.board_marker_separation, self.board_dictionary, self.board_first_id)
+
+    def board_in_table(self) -> np.ndarray:
+        """The board origin's (4, 4) pose on the table, from ``board_pose`` (x, y, yaw)."""
+        bp = self.board_pose
+        if len(bp) != 3 or not all(math.isfinite(float(x)) for x in bp):
+            raise ValidationError(f"board_pose: expected x y yaw, got {list(bp)}")
+        return board_on_table(*(float(x) for x in bp))
 
 
 def _layout(object_id: str, layout_file: str) -> MarkerLayout:
     if layout_file:
         return load_layout(layout_file)
-    if not object_id:
-        raise ValidationError("object_id: empty (set object_id or layout_file)")
     return rig_layout(object_id)
 
 
@@ -108,56 +165,19 @@ class TrackerNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("pose_tracker", **kwargs)
-
-        def d(name: str, default: Any, text: str) -> None:
-            self.declare_parameter(name, default, ParameterDescriptor(description=text))
-
-        d("object_id", "box", "object tracked; its rig_sim marker layout is used unless layout_file is set")
-        d("layout_file", "", "marker layout JSON (pushpredict_ros.tracking.markers format)")
-        d("image_topic", C.CAMERA_IMAGE, "sensor_msgs/Image input")
-        d("camera_info_topic", C.CAMERA_INFO, "sensor_msgs/CameraInfo input")
-        d("pose_topic", C.OBJECT_POSE, "geometry_msgs/PoseStamped output (table frame)")
-        d("state_topic", C.TRACK_STATE, "std_msgs/String JSON track state output")
-        d("frame_id", C.TABLE_FRAME, "frame id of the published poses")
-        d("camera_in_table", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-          "camera (OpenCV optical frame) pose in the table frame: x y z qx qy qz qw")
-        d("max_reproj_px", 3.0, "per-marker RMS reprojection error above which a marker is an outlier, px")
-        d("corner_refinement", "edges", "corner refinement: edges (unbiased) or subpix")
-        d("warn_throttle_s", 5.0, "seconds between two warnings of the same kind")
-        d("calibration_frames", 5, "images used by the calibrate service")
-        d("calibration_timeout_s", 10.0, "seconds the calibrate service waits for its images")
-        d("board_markers_x", 4, "calibration board: markers per row")
-        d("board_markers_y", 3, "calibration board: markers per column")
-        d("board_marker_length", 0.05, "calibration board: marker side, m")
-        d("board_marker_separation", 0.01, "calibration board: gap between markers, m")
-        d("board_dictionary", "DICT_4X4_50", "calibration board: ArUco dictionary")
-        d("board_first_id", 20, "calibration board: id of the first marker")
-        d("board_pose", [0.0, 0.0, 0.0], "calibration board origin on the table: x y (m) yaw (rad)")
-        p = self._value
-        self.settings = TrackerSettings.from_values({n: p(n) for n in RUNTIME})
-        self.layout = _layout(str(p("object_id")), str(p("layout_file")))
-        self.frame_id = str(p("frame_id"))
-        self.calib_frames = int(p("calibration_frames"))
-        self.calib_timeout = float(p("calibration_timeout_s"))
-        if self.calib_frames < 1 or not self.calib_timeout > 0:
-            raise ValidationError("calibration_frames must be >= 1 and calibration_timeout_s > 0")
-        bp = [float(x) for x in p("board_pose")]
-        if len(bp) != 3:
-            raise ValidationError(f"board_pose: expected x y yaw, got {bp}")
-        self.board = BoardSpec(int(p("board_markers_x")), int(p("board_markers_y")),
-                               float(p("board_marker_length")), float(p("board_marker_separation")),
-                               str(p("board_dictionary")), int(p("board_first_id")))
-        self.board.grid_board()  # validates the board settings
-        self.board_in_table = board_on_table(*bp)
-        self.tracker = self._make_tracker(self.settings)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.config = declare_config(self, TrackerConfig)
+        cfg = self.config
+        self.layout = _layout(cfg.object_id, cfg.layout_file)
+        self.board = cfg.board()
+        self.board_in_table = cfg.board_in_table()
+        self.tracker = self._make_tracker(cfg)
 
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._slot: Image | None = None
         self._info: CameraInfo | None = None
         self._info_key: tuple[Any, ...] | None = None
-        self._pending_settings: TrackerSettings | None = None
+        self._pending_tracker: TrackerConfig | None = None
         self._calib: dict[str, Any] | None = None
         self._stop = False
         self._last_warn: dict[str, float] = {}
@@ -165,43 +185,33 @@ class TrackerNode(Node):
         self.processed = 0
         self.last_result: TrackResult | None = None
 
-        self.pub_pose = self.create_publisher(PoseStamped, str(p("pose_topic")), C.STATE_QOS)
-        self.pub_state = self.create_publisher(String, str(p("state_topic")), C.STATE_QOS)
+        self.pub_pose = self.create_publisher(PoseStamped, cfg.pose_topic, C.STATE_QOS)
+        self.pub_state = self.create_publisher(String, cfg.state_topic, C.STATE_QOS)
         inputs = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(Image, str(p("image_topic")), self._on_image, C.SENSOR_QOS,
-                                 callback_group=inputs)
-        self.create_subscription(CameraInfo, str(p("camera_info_topic")), self._on_info, C.SENSOR_QOS,
+        self.create_subscription(Image, cfg.image_topic, self._on_image, C.SENSOR_QOS, callback_group=inputs)
+        self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_info, C.SENSOR_QOS,
                                  callback_group=inputs)
         self.create_service(Trigger, "~/calibrate", self._on_calibrate,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._worker = threading.Thread(target=self._run, name="pose_tracker_worker", daemon=True)
         self._worker.start()
+        watch_config(self, lambda: self.config, self._apply)
         self.get_logger().info(
-            f"tracking '{self.layout.object_id}' ({len(self.layout.markers)} markers) on {p('image_topic')}"
+            f"tracking '{self.layout.object_id}' ({len(self.layout.markers)} markers) on {cfg.image_topic}"
         )
 
     # ------------------------------------------------------------ parameters
-    def _value(self, name: str) -> Any:
-        return self.get_parameter(name).value
+    def _make_tracker(self, cfg: TrackerConfig) -> PoseTracker:
+        return PoseTracker(self.layout, None, None, parse_extrinsics(cfg.camera_in_table),
+                           max_reproj_px=cfg.max_reproj_px, corner_refinement=cfg.corner_refinement)
 
-    def _make_tracker(self, s: TrackerSettings) -> PoseTracker:
-        return PoseTracker(self.layout, None, None, s.camera_in_table, max_reproj_px=s.max_reproj_px,
-                           corner_refinement=s.corner_refinement)
-
-    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
-        values = {n: self._value(n) for n in RUNTIME}
-        for prm in params:
-            if prm.name not in RUNTIME:
-                return SetParametersResult(successful=False,
-                                           reason=f"parameter {prm.name} is read-only at run time")
-            values[prm.name] = prm.value
-        try:
-            settings = TrackerSettings.from_values(values)
-        except ValidationError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+    def _apply(self, cfg: TrackerConfig) -> None:
+        """A checked run-time change of the parameters (:func:`watch_config`); the worker rebuilds
+        its tracker before the next frame if the camera pose or the tracker settings changed."""
         with self._lock:
-            self._pending_settings = settings
-        return SetParametersResult(successful=True)
+            if any(getattr(cfg, n) != getattr(self.config, n) for n in TRACKER_FIELDS):
+                self._pending_tracker = cfg
+            self.config = cfg
 
     # ------------------------------------------------------------ callbacks
     def _on_image(self, msg: Image) -> None:
@@ -220,12 +230,13 @@ class TrackerNode(Node):
         job: dict[str, Any] = {"images": [], "done": done}
         with self._lock:
             self._calib = job
-        if not done.wait(self.calib_timeout):
+        frames, timeout = self.config.calibration_frames, self.config.calibration_timeout_s
+        if not done.wait(timeout):
             with self._lock:
                 self._calib = None
             resp.success = False
-            resp.message = (f"calibration: got {len(job['images'])} of {self.calib_frames} usable images "
-                            f"in {self.calib_timeout:g} s")
+            resp.message = (f"calibration: got {len(job['images'])} of {frames} usable images "
+                            f"in {timeout:g} s")
             return resp
         resp.success, resp.message = bool(job["success"]), str(job["message"])
         return resp
@@ -252,12 +263,11 @@ class TrackerNode(Node):
                     return
                 msg, self._slot = self._slot, None
                 info = self._info
-                settings, self._pending_settings = self._pending_settings, None
+                pending, self._pending_tracker = self._pending_tracker, None
                 calib = self._calib
             try:
-                if settings is not None:
-                    self.settings = settings
-                    self.tracker = self._make_tracker(settings)
+                if pending is not None:
+                    self.tracker = self._make_tracker(pending)
                     self._info_key = None
                 self._process(msg, info, calib)
             except Exception as exc:  # the worker must survive any bad frame
@@ -265,7 +275,7 @@ class TrackerNode(Node):
 
     def _warn(self, kind: str, text: str) -> None:
         now = time.monotonic()
-        if now - self._last_warn.get(kind, -math.inf) >= self.settings.warn_throttle_s:
+        if now - self._last_warn.get(kind, -math.inf) >= self.config.warn_throttle_s:
             self._last_warn[kind] = now
             self.get_logger().warning(text)
 
@@ -313,7 +323,7 @@ class TrackerNode(Node):
         self.processed += 1
         if res.pose_in_table is not None:
             p, q = res.pose_in_table
-            self.pub_pose.publish(pose_stamped(p, q, t, self.frame_id))
+            self.pub_pose.publish(pose_stamped(p, q, t, self.config.frame_id))
         if res.state is TrackState.LOST:
             self._warn(res.reason.split(":")[0][:40], f"object '{self.layout.object_id}' lost: {res.reason}")
         state = {"state": res.state.value, "confidence": float(res.confidence), "reason": res.reason,
@@ -323,7 +333,7 @@ class TrackerNode(Node):
     def _calibration_frame(self, job: dict[str, Any], image: Any, info: CameraInfo | None) -> None:
         assert info is not None and self.tracker.camera_matrix is not None
         job["images"].append(image)
-        if len(job["images"]) < self.calib_frames:
+        if len(job["images"]) < self.config.calibration_frames:
             return
         with self._lock:
             self._calib = None

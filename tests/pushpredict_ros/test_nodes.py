@@ -336,7 +336,7 @@ def test_watchdog_stops_a_silent_backend(rclpy_context: Context) -> None:
 
 
 def test_arm_driver_rejects_bad_parameters(rclpy_context: Context) -> None:
-    with pytest.raises(ValidationError, match="parameter state_rate: must be > 0"):
+    with pytest.raises(ValidationError, match=r"parameter state_rate: must be a number in \(0, 1000\], got 0.0"):
         ArmDriver(
             backend=StallingBackend(),
             context=rclpy_context,

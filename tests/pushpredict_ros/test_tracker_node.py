@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pushpredict_core.errors import ValidationError
-from pushpredict_ros.tracker_node import TrackerSettings, parse_extrinsics
+from pushpredict_ros.tracker_node import TrackerConfig, parse_extrinsics
 
 
 @pytest.fixture(scope="module")
@@ -231,16 +231,51 @@ def test_parameters_are_validated(harness):
 
     node = harness.node
     bad = [
-        (Parameter("max_reproj_px", value=-1.0), "max_reproj_px: must be a positive number"),
+        (Parameter("max_reproj_px", value=-1.0), r"max_reproj_px: must be a number in (0, 1000], got -1.0"),
         (Parameter("camera_in_table", value=[0.0] * 6), "camera_in_table: expected 7 finite numbers"),
         (Parameter("camera_in_table", value=[0.0] * 7), "quaternion norm"),
         (Parameter("corner_refinement", value="magic"), "corner_refinement: expected one of"),
-        (Parameter("object_id", value="cylinder"), "read-only at run time"),
+        (Parameter("object_id", value="cylinder"), "read-only parameter: object_id"),
     ]
     for prm, why in bad:
         res = node.set_parameters([prm])[0]
         assert not res.successful and why in res.reason
     assert node.set_parameters([Parameter("max_reproj_px", value=2.0)])[0].successful
+
+
+def test_run_time_camera_pose_applies_from_the_next_frame(harness, rig):
+    """A run-time change of camera_in_table moves the published poses; refused changes keep it."""
+    from rclpy.parameter import Parameter
+
+    h = harness
+    info = _info_msg(rig["K"], rig["size"])
+    frames, poses = rig["frames"], rig["poses"]
+
+    def pose_at(i, t):
+        st = h.send(_image_msg(frames[i], t), info=info if i == 0 else None)
+        assert st["state"] in ("reacquired", "tracking"), st
+        end = time.monotonic() + 5.0
+        with h.cv:
+            while True:
+                hit = [m for m in h.poses if abs(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec - t) < 1e-6]
+                if hit:
+                    m = hit[-1].pose.position
+                    return np.array([m.x, m.y, m.z])
+                assert time.monotonic() < end, f"no pose for the frame at {t}"
+                h.cv.wait(0.1)
+
+    assert np.linalg.norm(pose_at(0, 1.0) - poses[0][0]) < 5e-3
+    cam = list(h.node.config.camera_in_table)
+    moved = [cam[0] + 0.1, *cam[1:]]  # the camera 10 cm further along the table's x
+    assert h.node.set_parameters([Parameter("camera_in_table", value=moved)])[0].successful
+    assert np.linalg.norm(pose_at(1, 1.1) - (poses[1][0] + [0.1, 0.0, 0.0])) < 5e-3
+    # refused: the camera pose stays the moved one
+    res = h.node.set_parameters([Parameter("camera_in_table", value=[0.0] * 7)])[0]
+    assert not res.successful and "camera_in_table: quaternion norm 0 is not close to 1" in res.reason
+    res = h.node.set_parameters([Parameter("frame_id", value="world")])[0]
+    assert not res.successful and "read-only parameter: frame_id" in res.reason
+    assert list(h.node.config.camera_in_table) == moved and h.node.config.frame_id == "table"
+    assert np.linalg.norm(pose_at(2, 1.2) - (poses[2][0] + [0.1, 0.0, 0.0])) < 5e-3
 
 
 def test_calibration_service_estimates_the_extrinsics(rclpy_context, rig):
@@ -285,11 +320,13 @@ def test_calibration_service_estimates_the_extrinsics(rclpy_context, rig):
 
 
 def test_settings_validation():
-    ok = {"camera_in_table": [0, 0, 0, 0, 0, 0, 1], "max_reproj_px": 3.0, "corner_refinement": "edges",
+    ok = {"camera_in_table": [0.0, 0, 0, 0, 0, 0, 1], "max_reproj_px": 3.0, "corner_refinement": "edges",
           "warn_throttle_s": 1.0}
-    assert TrackerSettings.from_values(ok).max_reproj_px == 3.0
-    with pytest.raises(ValidationError, match="warn_throttle_s: must be a number >= 0"):
-        TrackerSettings.from_values(ok | {"warn_throttle_s": -1.0})
+    cfg = TrackerConfig.from_values(ok)
+    assert cfg.max_reproj_px == 3.0 and cfg.camera_in_table == (0.0, 0, 0, 0, 0, 0, 1)
+    assert TrackerConfig.runtime() == {"camera_in_table", "max_reproj_px", "corner_refinement", "warn_throttle_s"}
+    with pytest.raises(ValidationError, match=r"warn_throttle_s: must be a number in \[0, 3600\]"):
+        TrackerConfig.from_values(ok | {"warn_throttle_s": -1.0})
     with pytest.raises(ValidationError, match="camera_in_table: not numeric"):
         parse_extrinsics(["a"] * 7)
 
@@ -299,11 +336,13 @@ def test_settings_validation():
     [
         ({"object_id": "teapot"}, "object_id: 'teapot' has no built-in"),
         ({"object_id": ""}, "object_id: empty"),
-        ({"max_reproj_px": 0.0}, "max_reproj_px: must be a positive number"),
+        ({"max_reproj_px": 0.0}, r"max_reproj_px: must be a number in \(0, 1000\]"),
         ({"camera_in_table": [1.0, 2.0]}, "camera_in_table: expected 7 finite numbers"),
         ({"board_pose": [0.0, 0.0]}, "board_pose: expected x y yaw"),
-        ({"calibration_frames": 0}, "calibration_frames must be >= 1"),
-        ({"board_markers_x": 0}, r"board.markers_x: must be an integer >= 1"),
+        ({"calibration_frames": 0}, r"calibration_frames: must be a whole number in \[1, 1000\]"),
+        ({"calibration_timeout_s": 0.0}, r"calibration_timeout_s: must be a number in \(0, 3600\]"),
+        ({"board_markers_x": 0}, r"board_markers_x: must be a whole number in \[1, 100\]"),
+        ({"board_first_id": 49}, r"board.first_id: ids 49..60 do not fit DICT_4X4_50"),
         ({"layout_file": "/nonexistent/layout.json"}, "layout file .* cannot read"),
     ],
 )
