@@ -35,26 +35,35 @@ def _static_model(path: Path) -> Path:
 @pytest.fixture
 def rig(tmp_path: Path, ros_env: dict[str, str], rclpy_context: Context) -> Iterator[SuiteClient]:
     model = _static_model(tmp_path / "static.npz")
-    procs = [
-        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.arm_driver", "--ros-args",
-                          "-p", "mode:=finger", "-p", "speed:=1.0", "-p", "episode_wait:=0.1"], env=ros_env),
-        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.planner", "--ros-args",
-                          "-p", f"model:={model}", "-p", "candidates:=8", "-p", "iterations:=1",
-                          "-p", "max_budget:=5"], env=ros_env),
-    ]
+    procs = [_arm(ros_env), _planner(ros_env, model)]
     client = SuiteClient(context=rclpy_context, name="planner_test")
     try:
         client.object_pose(timeout=60.0)
         yield client
     finally:
         client.close()
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop(procs)
+
+
+def _arm(env: dict[str, str], *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "pushpredict_ros.arm_driver", "--ros-args", "-p", "mode:=finger",
+                             "-p", "speed:=1.0", "-p", "episode_wait:=0.1", *extra], env=env, text=True)
+
+
+def _planner(env: dict[str, str], model: Path, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "pushpredict_ros.planner", "--ros-args", "-p", f"model:={model}",
+                             "-p", "candidates:=8", "-p", "iterations:=1", "-p", "max_budget:=5", *extra],
+                            env=env, text=True)
+
+
+def _stop(procs: list[subprocess.Popen[str]]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
 
 
 def test_push_to_goal_pushes_reports_and_refuses(rig: SuiteClient) -> None:
@@ -107,13 +116,9 @@ def test_losing_the_object_pose_mid_sequence_aborts_with_a_clear_result(
     model = _static_model(tmp_path / "static.npz")
     relay = Path(__file__).parent / "helper_nodes" / "pp_pose_relay.py"
     procs = [
-        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.arm_driver", "--ros-args",
-                          "-p", "mode:=finger", "-p", "speed:=1.0", "-p", "episode_wait:=0.1",
-                          "-p", "object_pose_topic:=/pp_hidden/object_pose"], env=ros_env),
+        _arm(ros_env, "-p", "object_pose_topic:=/pp_hidden/object_pose"),
         subprocess.Popen([sys.executable, str(relay)], env=ros_env, stdout=subprocess.PIPE, text=True),
-        subprocess.Popen([sys.executable, "-m", "pushpredict_ros.planner", "--ros-args",
-                          "-p", f"model:={model}", "-p", "candidates:=8", "-p", "iterations:=1",
-                          "-p", "max_budget:=5", "-p", "pose_timeout:=3.0"], env=ros_env),
+        _planner(ros_env, model, "-p", "pose_timeout:=3.0"),
     ]
     client = SuiteClient(context=rclpy_context, name="planner_lost_test")
     try:
@@ -128,12 +133,6 @@ def test_losing_the_object_pose_mid_sequence_aborts_with_a_clear_result(
         assert procs[2].poll() is None  # the planner still runs
     finally:
         client.close()
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop(procs)
         assert procs[1].stdout is not None
         assert "lost the object" in procs[1].stdout.read()
