@@ -66,6 +66,7 @@ before learning, as the library's ``norm_in`` / ``norm_out``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
 from typing import Any, Literal, overload
 
 import numpy as np
@@ -73,7 +74,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pushpredict_core.errors import NotFittedError, ValidationError
 
-__all__ = ["LWPR"]
+__all__ = ["LWPR", "LWPRSettings"]
 
 FloatArray = NDArray[np.float64]
 
@@ -118,28 +119,6 @@ _RF_FIELDS: dict[str, str] = {
 _RF_INT_FIELDS = ("n_reg", "out")
 _RF_BOOL_FIELDS = ("trustworthy",)
 
-_SETTINGS = (
-    "init_D",
-    "init_alpha",
-    "w_gen",
-    "w_prune",
-    "diag_only",
-    "update_D",
-    "meta",
-    "meta_rate",
-    "penalty",
-    "init_lambda",
-    "final_lambda",
-    "tau_lambda",
-    "add_threshold",
-    "init_S2",
-    "kernel",
-    "norm_in",
-    "norm_out",
-    "max_rfs",
-)
-
-
 def _shape_of(code: str, n_in: int, n_r: int, diag_only: bool) -> tuple[int, ...]:
     shape: list[int] = []
     for ch in code:
@@ -167,18 +146,123 @@ def _check_2d(name: str, a: ArrayLike, n_cols: int | None = None) -> FloatArray:
     return arr
 
 
-def _positive_scalar(name: str, value: float, *, allow_zero: bool = False) -> float:
-    v = float(value)
-    ok = np.isfinite(v) and (v >= 0.0 if allow_zero else v > 0.0)
-    if not ok:
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def _positive_scalar(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    ok = _is_number(value) and np.isfinite(float(value))
+    v = float(value) if ok else np.nan
+    if not (ok and (v >= 0.0 if allow_zero else v > 0.0)):
         raise ValidationError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
     return v
 
 
-class LWPR:
-    """Locally Weighted Projection Regression (online, multi-output).
+def _unit_range(name: str, value: Any, *, closed_low: bool) -> float:
+    """A number in (0, 1] (``closed_low``: [0, 1])."""
+    v = float(value) if _is_number(value) else np.nan
+    if not ((0.0 <= v if closed_low else 0.0 < v) and v <= 1.0):
+        raise ValidationError(f"{name} must lie in {'[0' if closed_low else '(0'}, 1], got {value!r}")
+    return v
 
-    Parameters (keyword-only, defaults as the C library's ``lwpr_init_model``)
+
+def _float_array(name: str, value: Any) -> FloatArray:
+    """``value`` as a float64 array (a scalar, a list, nested lists or an array); not a bool or a string."""
+    if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+        raise ValidationError(f"{name} must be numeric, got {value!r}")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"{name} must be numeric, got {value!r}") from exc
+
+
+def _init_D_matrix(value: Any, n_in: int | None, diag_only: bool) -> FloatArray | None:
+    """Check ``init_D`` and return it as an (n_in, n_in) matrix (None without ``n_in``)."""
+    D = _float_array("init_D", value)
+    if D.ndim > 2 or D.size == 0 or not np.all(np.isfinite(D)) or (D.ndim < 2 and np.any(D <= 0)):
+        raise ValidationError(
+            "init_D must be a positive scalar or a list of positive diagonal entries, or a symmetric "
+            f"positive definite matrix, got {value!r}"
+        )
+    if D.ndim == 2:
+        if D.shape[0] != D.shape[1]:
+            raise ValidationError(f"init_D must be a square matrix, got shape {D.shape}")
+        if not np.allclose(D, D.T, rtol=1e-12, atol=1e-12):
+            raise ValidationError("init_D must be a finite symmetric matrix")
+        try:
+            np.linalg.cholesky(D)
+        except np.linalg.LinAlgError as exc:
+            raise ValidationError("init_D must be positive definite") from exc
+        if diag_only and np.any(D != np.diag(np.diag(D))):
+            raise ValidationError("init_D must be diagonal when diag_only=True")
+    if n_in is None:
+        return None
+    if D.ndim == 1 and D.shape != (n_in,):
+        raise ValidationError(f"init_D has {D.shape[0]} entries but the model has {n_in} inputs")
+    if D.ndim == 2 and D.shape != (n_in, n_in):
+        raise ValidationError(
+            f"init_D must be a scalar, ({n_in},) or ({n_in}, {n_in}), got shape {D.shape}"
+        )
+    if D.ndim == 0:
+        return float(D) * np.eye(n_in)
+    return np.diag(D) if D.ndim == 1 else D
+
+
+def _init_alpha_matrix(value: Any, n_in: int | None) -> FloatArray | None:
+    """Check ``init_alpha`` and return it as an (n_in, n_in) matrix (None without ``n_in``)."""
+    A = _float_array("init_alpha", value)
+    square = A.ndim == 0 or (A.ndim == 2 and A.shape[0] == A.shape[1] and A.size > 0)
+    if not square or not np.all(np.isfinite(A)) or np.any(A <= 0):
+        raise ValidationError(f"init_alpha must be a positive scalar or a square array of positives, got {value!r}")
+    if n_in is None:
+        return None
+    if A.ndim == 0:
+        return np.full((n_in, n_in), float(A))
+    if A.shape != (n_in, n_in):
+        raise ValidationError(
+            f"init_alpha must be a positive scalar or ({n_in}, {n_in}) array of positives"
+        )
+    return A
+
+
+def _norm_vector(name: str, value: Any, n: int | None) -> FloatArray | None:
+    """Check ``norm_in`` / ``norm_out`` and return it as an (n,) vector (None without ``n``)."""
+    if value is None:
+        return None if n is None else np.ones(n)
+    arr = _float_array(name, value)
+    if arr.ndim > 1 or arr.size == 0 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValidationError(f"{name} must be a positive scalar or a 1-D array of positives, got {value!r}")
+    if n is None:
+        return None
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValidationError(f"{name} must be a positive scalar or array of shape ({n},)")
+    return arr.copy()
+
+
+def _frozen(v: Any) -> Any:
+    """A hashable, comparable form of a setting value (arrays and lists by shape and values)."""
+    if isinstance(v, (list, tuple, np.ndarray)):
+        try:
+            arr = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            return ("raw", repr(v))
+        return ("array", arr.shape, tuple(arr.ravel().tolist()))
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+@dataclass(frozen=True, eq=False)
+class LWPRSettings:
+    """The settings of an :class:`LWPR` model (defaults as the C library's ``lwpr_init_model``).
+
+    Values are stored as given (a list stays a list); :meth:`check` validates them, once
+    without the data widths (everything that does not depend on them) and again with them.
+    Two settings are equal when their values are (arrays and lists compared by value).
+
+    Parameters
     ----------
     init_D : float or array of shape (n_in,) or (n_in, n_in)
         Initial distance metric of new RFs, in normalised input units. A
@@ -197,16 +281,16 @@ class LWPR:
         Adapt the distance metric at all.
     meta : bool
         Adapt the distance-metric learning rates (incremental delta-bar-delta).
-    meta_rate : float
+    meta_rate : float > 0
         Meta learning rate.
-    penalty : float
+    penalty : float >= 0
         Smoothness penalty on large distance metrics (divided by n_in).
-    init_lambda, final_lambda, tau_lambda : float
+    init_lambda, final_lambda : float in (0, 1]; tau_lambda : float in [0, 1]
         Forgetting-factor schedule: ``lam <- tau*lam + final*(1-tau)``.
-    add_threshold : float
+    add_threshold : float > 0
         A PLS projection is added when the last one reduced the mean squared
         cross-validated error below this fraction of the previous one.
-    init_S2 : float
+    init_S2 : float > 0
         Initial value of the projections' sufficient statistic ``SSs2``.
     kernel : {"gaussian", "bisquare"}
         Activation function of the squared Mahalanobis distance.
@@ -216,6 +300,112 @@ class LWPR:
         Outputs are divided by this before learning (default 1).
     max_rfs : int, optional
         At most this many RFs per output (not in the library; default none).
+    """
+
+    init_D: float | ArrayLike = 25.0
+    init_alpha: float | ArrayLike = 50.0
+    w_gen: float = 0.1
+    w_prune: float = 1.0
+    diag_only: bool = True
+    update_D: bool = True
+    meta: bool = False
+    meta_rate: float = 250.0
+    penalty: float = 1e-6
+    init_lambda: float = 0.999
+    final_lambda: float = 0.99999
+    tau_lambda: float = 0.9999
+    add_threshold: float = 0.5
+    init_S2: float = 1e-10
+    kernel: str = "gaussian"
+    norm_in: float | ArrayLike | None = None
+    norm_out: float | ArrayLike | None = None
+    max_rfs: int | None = None
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The setting names, in the order of the fields (and of :meth:`LWPR.get_state`)."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, base: LWPRSettings | None = None) -> LWPRSettings:
+        """Settings from ``values`` by name, the others from ``base`` (default: the library's defaults).
+
+        Unknown names are refused; the values are not checked here (see :meth:`check`).
+        """
+        unknown = sorted(set(values) - set(cls.names()))
+        if unknown:
+            raise ValidationError(f"LWPR: unknown setting(s) {unknown} (allowed: {list(cls.names())})")
+        return replace(base, **values) if base is not None else cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings by name, values as stored."""
+        return {name: getattr(self, name) for name in self.names()}
+
+    def check(self, n_in: int | None = None, n_out: int | None = None) -> LWPRSettings:
+        """Validate every setting; returns ``self``.
+
+        Without ``n_in`` / ``n_out`` the rules that need the data widths (the shapes of
+        ``init_D``, ``init_alpha``, ``norm_in``, ``norm_out``) are skipped.
+
+        Raises
+        ------
+        ValidationError
+            Naming the first invalid setting.
+        """
+        w = float(self.w_gen) if _is_number(self.w_gen) else np.nan
+        if not (0.0 < w < 1.0):
+            raise ValidationError(f"w_gen must lie in (0, 1), got {self.w_gen!r}")
+        _positive_scalar("w_prune", self.w_prune)
+        for name in ("diag_only", "update_D", "meta"):
+            v = getattr(self, name)
+            if not isinstance(v, (bool, np.bool_)):
+                raise ValidationError(f"{name} must be true or false, got {v!r}")
+        _positive_scalar("meta_rate", self.meta_rate)
+        _positive_scalar("penalty", self.penalty, allow_zero=True)
+        _unit_range("init_lambda", self.init_lambda, closed_low=False)
+        _unit_range("final_lambda", self.final_lambda, closed_low=False)
+        _unit_range("tau_lambda", self.tau_lambda, closed_low=True)
+        _positive_scalar("add_threshold", self.add_threshold)
+        _positive_scalar("init_S2", self.init_S2)
+        if not (isinstance(self.kernel, str) and self.kernel in _KERNELS):
+            raise ValidationError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
+        m = self.max_rfs
+        if m is not None and not (_is_number(m) and np.isfinite(float(m)) and int(m) == m and m >= 1):
+            raise ValidationError(f"max_rfs must be a positive integer or None, got {m!r}")
+        _init_D_matrix(self.init_D, n_in, bool(self.diag_only))
+        _init_alpha_matrix(self.init_alpha, n_in)
+        _norm_vector("norm_in", self.norm_in, n_in)
+        _norm_vector("norm_out", self.norm_out, n_out)
+        return self
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, LWPRSettings):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def _key(self) -> tuple[Any, ...]:
+        return tuple(_frozen(getattr(self, name)) for name in self.names())
+
+
+class LWPR:
+    """Locally Weighted Projection Regression (online, multi-output).
+
+    Parameters (keyword-only)
+    ----------
+    settings : LWPRSettings, optional
+        The model's settings (see there); default the library's.
+    **kwargs
+        Or the settings by name, as :meth:`LWPRSettings.from_dict` (unknown names are
+        refused); not together with ``settings``.  They are checked by :meth:`fit`,
+        :meth:`partial_fit` and :meth:`from_state`.
+
+    Attributes
+    ----------
+    settings : LWPRSettings
+        The settings.
 
     Attributes (after fit)
     ----------
@@ -231,129 +421,55 @@ class LWPR:
         Running mean and variance of the raw inputs (informational, as the library).
     """
 
-    def __init__(
-        self,
-        *,
-        init_D: float | ArrayLike = 25.0,
-        init_alpha: float | ArrayLike = 50.0,
-        w_gen: float = 0.1,
-        w_prune: float = 1.0,
-        diag_only: bool = True,
-        update_D: bool = True,
-        meta: bool = False,
-        meta_rate: float = 250.0,
-        penalty: float = 1e-6,
-        init_lambda: float = 0.999,
-        final_lambda: float = 0.99999,
-        tau_lambda: float = 0.9999,
-        add_threshold: float = 0.5,
-        init_S2: float = 1e-10,
-        kernel: str = "gaussian",
-        norm_in: float | ArrayLike | None = None,
-        norm_out: float | ArrayLike | None = None,
-        max_rfs: int | None = None,
-    ) -> None:
-        self.init_D = init_D
-        self.init_alpha = init_alpha
-        self.w_gen = w_gen
-        self.w_prune = w_prune
-        self.diag_only = diag_only
-        self.update_D = update_D
-        self.meta = meta
-        self.meta_rate = meta_rate
-        self.penalty = penalty
-        self.init_lambda = init_lambda
-        self.final_lambda = final_lambda
-        self.tau_lambda = tau_lambda
-        self.add_threshold = add_threshold
-        self.init_S2 = init_S2
-        self.kernel = kernel
-        self.norm_in = norm_in
-        self.norm_out = norm_out
-        self.max_rfs = max_rfs
+    def __init__(self, *, settings: LWPRSettings | None = None, **kwargs: Any) -> None:
+        if settings is not None and kwargs:
+            raise TypeError("LWPR: give settings or keyword settings, not both")
+        if settings is not None and not isinstance(settings, LWPRSettings):
+            raise TypeError(f"LWPR: settings must be an LWPRSettings, got {type(settings).__name__}")
+        self.settings = settings if settings is not None else LWPRSettings.from_dict(kwargs)
         self._fitted = False
         self._y_1d = False
         # Per-RF looping instead of vectorising; for benchmarks and tests only.
         self._loop_rfs = False
 
     # ------------------------------------------------------------------ setup
-    def _validate_settings(self, n_in: int, n_out: int) -> None:
-        """Check the settings against the data widths and derive internals."""
-        self._w_gen = float(self.w_gen)
-        if not (0.0 < self._w_gen < 1.0):
-            raise ValidationError(f"w_gen must lie in (0, 1), got {self.w_gen!r}")
-        self._w_prune = _positive_scalar("w_prune", self.w_prune)
-        self._meta_rate = _positive_scalar("meta_rate", self.meta_rate)
-        self._penalty = _positive_scalar("penalty", self.penalty, allow_zero=True)
-        for name in ("init_lambda", "final_lambda"):
-            v = float(getattr(self, name))
-            if not (0.0 < v <= 1.0):
-                raise ValidationError(f"{name} must lie in (0, 1], got {v!r}")
-        self._init_lambda = float(self.init_lambda)
-        self._final_lambda = float(self.final_lambda)
-        tau = float(self.tau_lambda)
-        if not (0.0 <= tau <= 1.0):
-            raise ValidationError(f"tau_lambda must lie in [0, 1], got {tau!r}")
-        self._tau_lambda = tau
-        self._add_threshold = _positive_scalar("add_threshold", self.add_threshold)
-        self._init_S2 = _positive_scalar("init_S2", self.init_S2)
-        if self.kernel not in _KERNELS:
-            raise ValidationError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
-        if self.max_rfs is not None and (int(self.max_rfs) != self.max_rfs or self.max_rfs < 1):
-            raise ValidationError(
-                f"max_rfs must be a positive integer or None, got {self.max_rfs!r}"
-            )
+    def _derive(self, n_in: int, n_out: int) -> None:
+        """Check the settings against the data widths and derive the internals used in training."""
+        s = self.settings.check(n_in, n_out)
+        self._diag = bool(s.diag_only)
+        self._update_D = bool(s.update_D)
+        self._meta = bool(s.meta)
+        self._gaussian = s.kernel == "gaussian"
+        self._max_rfs = None if s.max_rfs is None else int(s.max_rfs)
+        self._w_gen = float(s.w_gen)
+        self._w_prune = float(s.w_prune)
+        self._meta_rate = float(s.meta_rate)
+        self._penalty = float(s.penalty)
+        self._init_lambda = float(s.init_lambda)
+        self._final_lambda = float(s.final_lambda)
+        self._tau_lambda = float(s.tau_lambda)
+        self._add_threshold = float(s.add_threshold)
+        self._init_S2 = float(s.init_S2)
 
         # init_D -> matrix, positive definite; its upper Cholesky factor M.
-        D0 = np.asarray(self.init_D, dtype=np.float64)
-        if D0.ndim == 0:
-            D0 = float(D0) * np.eye(n_in)
-        elif D0.shape == (n_in,):
-            D0 = np.diag(D0)
-        if D0.shape != (n_in, n_in):
-            raise ValidationError(
-                f"init_D must be a scalar, ({n_in},) or ({n_in}, {n_in}), got shape {D0.shape}"
-            )
-        if not np.all(np.isfinite(D0)) or not np.allclose(D0, D0.T, rtol=1e-12, atol=1e-12):
-            raise ValidationError("init_D must be a finite symmetric matrix")
-        try:
-            L = np.linalg.cholesky(D0)
-        except np.linalg.LinAlgError as exc:
-            raise ValidationError("init_D must be positive definite") from exc
-        if self.diag_only and np.any(D0 != np.diag(np.diag(D0))):
-            raise ValidationError("init_D must be diagonal when diag_only=True")
+        D0 = _init_D_matrix(s.init_D, n_in, self._diag)
+        A0 = _init_alpha_matrix(s.init_alpha, n_in)
+        norm_in = _norm_vector("norm_in", s.norm_in, n_in)
+        norm_out = _norm_vector("norm_out", s.norm_out, n_out)
+        assert D0 is not None and A0 is not None and norm_in is not None and norm_out is not None
+        L = np.linalg.cholesky(D0)
         self._init_D = 0.5 * (D0 + D0.T)
         self._init_M = np.triu(L.T)
-        if self.diag_only:
+        if self._diag:
             self._init_D = np.diag(self._init_D).copy()
             self._init_M = np.sqrt(self._init_D)
-
-        A0 = np.asarray(self.init_alpha, dtype=np.float64)
-        if A0.ndim == 0:
-            A0 = np.full((n_in, n_in), float(A0))
-        if A0.shape != (n_in, n_in) or not np.all(np.isfinite(A0)) or np.any(A0 <= 0):
-            raise ValidationError(
-                f"init_alpha must be a positive scalar or ({n_in}, {n_in}) array of positives"
-            )
-        self._init_alpha = np.diag(A0).copy() if self.diag_only else A0
-
-        self._norm_in = self._check_norm("norm_in", self.norm_in, n_in)
-        self._norm_out = self._check_norm("norm_out", self.norm_out, n_out)
+        self._init_alpha = np.diag(A0).copy() if self._diag else A0
+        self._norm_in = norm_in
+        self._norm_out = norm_out
         self._tri = np.triu(np.ones((n_in, n_in), dtype=bool))  # used when not diag_only
 
-    @staticmethod
-    def _check_norm(name: str, value: Any, n: int) -> FloatArray:
-        if value is None:
-            return np.ones(n)
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.ndim == 0:
-            arr = np.full(n, float(arr))
-        if arr.shape != (n,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-            raise ValidationError(f"{name} must be a positive scalar or array of shape ({n},)")
-        return arr.copy()
-
     def _reset(self, n_in: int, n_out: int) -> None:
-        self._validate_settings(n_in, n_out)
+        self._derive(n_in, n_out)
         self.n_in_ = n_in
         self.n_out_ = n_out
         self.n_data_ = 0
@@ -392,7 +508,7 @@ class LWPR:
         self._slots: dict[str, tuple[int, int, tuple[int, ...]]] = {}
         off = 0
         for name, code in _RF_FIELDS.items():
-            shape = _shape_of(code, self.n_in_, self._R, bool(self.diag_only))
+            shape = _shape_of(code, self.n_in_, self._R, self._diag)
             size = int(np.prod(shape)) if shape else 1
             self._slots[name] = (off, off + size, shape)
             off += size
@@ -607,7 +723,7 @@ class LWPR:
 
     def _kernel(self, dist: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Activation and its first two derivatives w.r.t. the squared distance."""
-        if self.kernel == "gaussian":
+        if self._gaussian:
             w = np.exp(-0.5 * dist)
             return w, -0.5 * w, 0.25 * w
         t = 1.0 - 0.25 * dist
@@ -626,7 +742,7 @@ class LWPR:
 
         K = self._K
         dx = xn - self._cc[:K]
-        if self.diag_only:
+        if self._diag:
             Mdx = self._Mc[:K] * dx
         else:
             Mdx = np.einsum("kij,kj->ki", self._Mc[:K], dx)
@@ -670,7 +786,7 @@ class LWPR:
         prunes: list[int] = []
         for o, (w1, i1, w2, i2) in enumerate(top):
             if w1 <= self._w_gen:
-                if self.max_rfs is not None and len(self._out_idx[o]) >= self.max_rfs:
+                if self._max_rfs is not None and len(self._out_idx[o]) >= self._max_rfs:
                     continue
                 tmpl = i1 if (w1 > 0.1 * self._w_gen and self._trust[i1]) else -1
                 adds.append((o, tmpl))
@@ -695,7 +811,7 @@ class LWPR:
     def _trace_D(self, k: int) -> float:
         a, b, shape = self._slots["D"]
         row = self._blk[k, a:b]
-        return float(row.sum() if self.diag_only else np.trace(row.reshape(shape)))
+        return float(row.sum() if self._diag else np.trace(row.reshape(shape)))
 
     def _add_rf(self, out: int, tmpl: int, xn: FloatArray, yn: float) -> None:
         """Append a new RF centred at ``xn`` (library's ``lwpr_aux_init_rf``)."""
@@ -724,7 +840,7 @@ class LWPR:
         for j in range(self._R):
             self._fresh_projection(v, rows, j)
         v["n_data"][0, :n_reg] = 1e-10
-        if self.diag_only:
+        if self._diag:
             v["b"][0] = np.log(v["alpha"][0] + 1e-10)
         else:
             v["b"][0] = np.where(self._tri, np.log(v["alpha"][0] + 1e-10), 0.0)
@@ -830,7 +946,7 @@ class LWPR:
         self._trust[idx] = self._trust[idx] | (n_data[:, 0] > 2.0 * d)
 
         # --- update_distance_metric
-        if self.update_D:
+        if self._update_D:
             dm = np.flatnonzero(upd)  # the library's derivOk[0]
             if len(dm):
                 sub = blk[dm]
@@ -895,7 +1011,7 @@ class LWPR:
         the upper triangle of ``M`` adapted.
         """
         d = self.n_in_
-        diag = bool(self.diag_only)
+        diag = self._diag
         M = g["M"]
         D = g["D"]
         s = g["s"]
@@ -940,7 +1056,7 @@ class LWPR:
             col = (slice(None), None, None)
         alpha = g["alpha"]
 
-        if self.meta:
+        if self._meta:
             b = g["b"]
             hm = g["h"]
             sPse = np.sum(s * Pse, axis=1)
@@ -1081,7 +1197,7 @@ class LWPR:
         rf = self._rf
         c = np.ascontiguousarray(rf["c"])
         M = np.ascontiguousarray(rf["M"])
-        if self.diag_only:
+        if self._diag:
             M2 = M * M
             terms: tuple[FloatArray, ...] = (M2.T.copy(), (M2 * c).T.copy(), np.sum(M2 * c * c, axis=1))
         else:
@@ -1092,7 +1208,7 @@ class LWPR:
     def _activations(self, Xc: FloatArray) -> FloatArray:
         """Activations (N, K) of all RFs for normalised inputs ``Xc`` (N, n_in)."""
         terms = self._metric_terms()
-        if self.diag_only:
+        if self._diag:
             # |M (x - c)|^2 = x^2 . m^2 - 2 x . (m^2 c) + c^2 . m^2 with BLAS products
             M2T, M2cT, cMc = terms
             dist = np.maximum((Xc * Xc) @ M2T - 2.0 * (Xc @ M2cT) + cMc[None, :], 0.0)
@@ -1142,8 +1258,9 @@ class LWPR:
         if not self._fitted:
             raise NotFittedError("LWPR.get_state called before fit/partial_fit")
         st: dict[str, Any] = {"format": _STATE_FORMAT, "version": _STATE_VERSION}
-        for name in _SETTINGS:
-            v = getattr(self, name)
+        for name, v in self.settings.to_dict().items():
+            if isinstance(v, np.generic):
+                v = v.item()
             if isinstance(v, (bool, int, float, str)) or v is None:
                 st[f"setting.{name}"] = v
             else:
@@ -1175,14 +1292,18 @@ class LWPR:
             )
         if state.get("version") != _STATE_VERSION:
             raise ValidationError(f"state version {state.get('version')!r} is not supported")
+        names = LWPRSettings.names()
+        unknown = sorted(k for k in state if k.startswith("setting.") and k[len("setting."):] not in names)
+        if unknown:
+            raise ValidationError(f"state has unknown setting(s) {unknown}")
         try:
             settings = {}
-            for name in _SETTINGS:
+            for name in names:
                 v = state[f"setting.{name}"]
                 if isinstance(v, np.ndarray) and v.ndim == 0:
                     v = v.item()
                 settings[name] = v
-            model = cls(**settings)
+            model = cls(settings=LWPRSettings.from_dict(settings))
             n_in = int(state["model.n_in"])
             n_out = int(state["model.n_out"])
             model._reset(n_in, n_out)
@@ -1203,7 +1324,7 @@ class LWPR:
             for name in (*_RF_FIELDS, *_RF_INT_FIELDS, *_RF_BOOL_FIELDS):
                 arr = np.asarray(state[f"rf.{name}"])
                 code = _RF_FIELDS.get(name, "")
-                want = (K, *_shape_of(code, n_in, model._R, bool(model.diag_only)))
+                want = (K, *_shape_of(code, n_in, model._R, model._diag))
                 if arr.shape != want:
                     raise ValidationError(f"state rf.{name} has shape {arr.shape}, expected {want}")
                 if name in _RF_FIELDS:

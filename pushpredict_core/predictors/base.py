@@ -8,7 +8,10 @@ Interface (what the CLI, the model files and the ROS nodes rely on):
 - class attributes ``name`` (registry key, e.g. ``KDEF-GA``) and ``params``
   (accepted ``param`` values, empty if the predictor has none);
 - ``__init__`` takes keyword-only settings and only stores them;
-  :meth:`Predictor.get_settings` returns them (introspected from the signature);
+  :meth:`Predictor.get_settings` returns them (introspected from the signature;
+  settings owned by a nested settings dataclass, such as LWPR's or the physics
+  baseline's tuning, are taken through ``**`` and listed flat by
+  ``setting_names`` / ``_nested_settings``);
 - ``fit(episodes) -> self`` validates the episodes (one object, finite poses)
   and the settings, and learns; it sets ``object_id_`` and ``shape_``;
 - ``step(finger, finger_next, obj, rng) -> (next object poses, confidence)``
@@ -270,12 +273,21 @@ class Predictor(ABC):
     # ------------------------------------------------------------ settings
     @classmethod
     def setting_names(cls) -> list[str]:
+        """The constructor's named keyword settings (a ``**`` catch-all is not one: a predictor that
+        takes a nested settings object's fields through it lists them by overriding this)."""
         sig = inspect.signature(cls.__init__)
-        return [p for p in sig.parameters if p != "self"]
+        return [n for n, p in sig.parameters.items()
+                if n != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)]
 
     def get_settings(self) -> dict[str, Any]:
-        """The constructor settings (JSON-ready values)."""
-        return {k: getattr(self, k) for k in self.setting_names()}
+        """The constructor settings (JSON-ready values), flat: those held in a nested settings
+        object (:meth:`_nested_settings`) among the predictor's own attributes."""
+        nested = self._nested_settings()
+        return {k: nested[k] if k in nested else getattr(self, k) for k in self.setting_names()}
+
+    def _nested_settings(self) -> dict[str, Any]:
+        """Settings held in a nested settings object (e.g. LWPR's), by name; default none."""
+        return {}
 
     def _check_settings(self) -> None:
         """Validate settings (called by :meth:`fit` and :meth:`from_state`)."""

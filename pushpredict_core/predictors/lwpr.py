@@ -32,6 +32,7 @@ training data, 1 at a receptive field centre.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -52,28 +53,19 @@ from pushpredict_core.features import (
     step_inputs,
     to_vectors,
 )
-from pushpredict_core.lwpr import LWPR
+from pushpredict_core.lwpr import LWPR, LWPRSettings
 from pushpredict_core.predictors.base import Predictor, check_training_episodes, register
 
 FloatArray = NDArray[np.float64]
 
-#: the LWPR settings a predictor passes on (name -> predictor attribute)
-_LWPR_KEYS = (
-    "init_D",
-    "init_alpha",
-    "w_gen",
-    "w_prune",
-    "diag_only",
-    "update_D",
-    "meta",
-    "meta_rate",
-    "penalty",
-    "init_lambda",
-    "final_lambda",
-    "tau_lambda",
-    "add_threshold",
-    "max_rfs",
-)
+#: The LWPR settings of these predictors: the library's (:class:`LWPRSettings`, their one owner), with
+#: wider first receptive fields and pruning (in units of one standard deviation per input).
+LWPR_DEFAULTS = LWPRSettings(init_D=0.5, w_gen=0.2, w_prune=0.9)
+#: LWPR settings the predictors do not take: the input and output scales come from the data,
+#: ``init_S2`` and ``kernel`` stay the library's.
+_LWPR_FIXED = frozenset({"init_S2", "kernel", "norm_in", "norm_out"})
+#: The LWPR settings a predictor takes, flat among its own (``init_D``, ``w_gen``, ...).
+LWPR_SETTING_NAMES = tuple(n for n in LWPRSettings.names() if n not in _LWPR_FIXED)
 
 
 class LWPRPredictor(Predictor):
@@ -83,18 +75,13 @@ class LWPRPredictor(Predictor):
     ----------
     param : "euler"
         Parameterisation of the transforms (the only one LWPR uses).
-    init_D : float or list of floats
-        Initial distance metric of new receptive fields in normalised input
-        units (scalar: times the identity; list: its diagonal, one per input).
-    init_alpha : float
-        Initial learning rate of the distance metric.
-    w_gen : float in (0, 1)
-        A receptive field is added where no existing one is activated more.
-    w_prune : float
-        Of two receptive fields activated more than this, one is removed.
-    diag_only, update_D, meta, meta_rate, penalty, init_lambda, final_lambda,
-    tau_lambda, add_threshold, max_rfs
-        Passed to :class:`~pushpredict_core.lwpr.LWPR` (see there).
+    init_D, init_alpha, w_gen, w_prune, diag_only, update_D, meta, meta_rate, penalty,
+    init_lambda, final_lambda, tau_lambda, add_threshold, max_rfs
+        The LWPR model's settings (:class:`~pushpredict_core.lwpr.LWPRSettings`, which owns
+        their meaning and checks), defaults :data:`LWPR_DEFAULTS`: ``init_D`` 0.5 (a scalar
+        times the identity, or a list of one positive entry per input, in normalised input units),
+        ``w_gen`` 0.2, ``w_prune`` 0.9, the others the library's.  Held together in
+        :attr:`lwpr`.
     n_epochs : int
         Passes over the training steps.
     shuffle : bool
@@ -110,6 +97,11 @@ class LWPRPredictor(Predictor):
         Finger-tip sphere radius (m) for the agent-contact frames.
     env_frames : list of [x, y, z], optional
         Environment-contact frame positions in the object frame (LWPR-GAE).
+
+    Attributes
+    ----------
+    lwpr : LWPRSettings
+        The LWPR settings (without the data's scales, which :meth:`fit` adds).
     """
 
     params: ClassVar[tuple[str, ...]] = ("euler",)
@@ -122,20 +114,6 @@ class LWPRPredictor(Predictor):
         self,
         *,
         param: str = "euler",
-        init_D: float | list[float] = 0.5,
-        init_alpha: float = 50.0,
-        w_gen: float = 0.2,
-        w_prune: float = 0.9,
-        diag_only: bool = True,
-        update_D: bool = True,
-        meta: bool = False,
-        meta_rate: float = 250.0,
-        penalty: float = 1e-6,
-        init_lambda: float = 0.999,
-        final_lambda: float = 0.99999,
-        tau_lambda: float = 0.9999,
-        add_threshold: float = 0.5,
-        max_rfs: int | None = None,
         n_epochs: int = 1,
         shuffle: bool = True,
         seed: int = 0,
@@ -143,22 +121,13 @@ class LWPRPredictor(Predictor):
         rel_scale: float = 0.1,
         finger_radius: float = DEFAULT_FINGER_RADIUS,
         env_frames: list[list[float]] | None = None,
+        **lwpr: Any,
     ) -> None:
+        unknown = sorted(set(lwpr) - set(LWPR_SETTING_NAMES))
+        if unknown:
+            raise TypeError(f"{type(self).__name__}: unexpected keyword argument(s) {unknown}")
         self.param = param
-        self.init_D = init_D
-        self.init_alpha = init_alpha
-        self.w_gen = w_gen
-        self.w_prune = w_prune
-        self.diag_only = diag_only
-        self.update_D = update_D
-        self.meta = meta
-        self.meta_rate = meta_rate
-        self.penalty = penalty
-        self.init_lambda = init_lambda
-        self.final_lambda = final_lambda
-        self.tau_lambda = tau_lambda
-        self.add_threshold = add_threshold
-        self.max_rfs = max_rfs
+        self.lwpr = LWPRSettings.from_dict(lwpr, base=LWPR_DEFAULTS)
         self.n_epochs = n_epochs
         self.shuffle = shuffle
         self.seed = seed
@@ -168,6 +137,14 @@ class LWPRPredictor(Predictor):
         self.env_frames = env_frames
 
     # ------------------------------------------------------------ settings
+    @classmethod
+    def setting_names(cls) -> list[str]:
+        own = super().setting_names()  # the constructor's named settings, param first
+        return [own[0], *LWPR_SETTING_NAMES, *own[1:]]
+
+    def _nested_settings(self) -> dict[str, Any]:
+        return {k: getattr(self.lwpr, k) for k in LWPR_SETTING_NAMES}
+
     def _check_settings(self) -> None:
         super()._check_settings()
         if not (isinstance(self.n_epochs, (int, np.integer)) and self.n_epochs >= 1):
@@ -180,28 +157,28 @@ class LWPRPredictor(Predictor):
             raise ValidationError(f"{self.name}: rel_scale must lie in (0, 1], got {self.rel_scale!r}")
         if not (isinstance(self.finger_radius, (int, float)) and 0 <= self.finger_radius < 1):
             raise ValidationError(f"{self.name}: finger_radius must be in [0, 1) m, got {self.finger_radius!r}")
-        w = self.w_gen
-        if not (isinstance(w, (int, float)) and 0.0 < w < 1.0):
-            raise ValidationError(f"{self.name}: w_gen must lie in (0, 1), got {w!r}")
-        D = np.asarray(self.init_D, dtype=np.float64)
-        if D.ndim > 1 or not np.all(np.isfinite(D)) or np.any(D <= 0):
+        self._check_lwpr(self.lwpr)
+        if np.ndim(self.lwpr.init_D) > 1:  # a flat setting: the library's matrix form is not offered
             raise ValidationError(
-                f"{self.name}: init_D must be a positive scalar or a list of positive diagonal "
-                f"entries (positive definite), got {self.init_D!r}"
+                f"{self.name}: init_D must be a positive scalar or a list of positive diagonal entries, "
+                f"not a matrix, got {self.lwpr.init_D!r}"
             )
 
-    def _lwpr(self, n_in: int, norm_in: FloatArray, norm_out: FloatArray) -> LWPR:
-        D = np.asarray(self.init_D, dtype=np.float64)
-        if D.ndim == 1 and D.shape != (n_in,):
-            raise ValidationError(f"{self.name}: init_D has {D.shape[0]} entries but the model has {n_in} inputs")
-        settings: dict[str, Any] = {k: getattr(self, k) for k in _LWPR_KEYS}
-        settings["init_D"] = float(D) if D.ndim == 0 else D
+    def _check_lwpr(self, settings: LWPRSettings, n_in: int | None = None) -> None:
+        """:meth:`LWPRSettings.check`, its message prefixed with the predictor's name."""
         try:
-            model = LWPR(**settings, norm_in=norm_in, norm_out=norm_out)
-            model._validate_settings(n_in, 6)
+            settings.check(n_in, None if n_in is None else 6)
         except ValidationError as exc:
             raise ValidationError(f"{self.name}: {exc}") from exc
-        return model
+
+    def _lwpr(self, n_in: int, norm_in: FloatArray, norm_out: FloatArray) -> LWPR:
+        """A new LWPR model of ``n_in`` inputs with the given scales, its settings checked."""
+        settings = replace(self.lwpr, norm_in=norm_in, norm_out=norm_out)
+        D = settings.init_D
+        if isinstance(D, (int, np.integer)) and not isinstance(D, bool):
+            settings = replace(settings, init_D=float(D))  # a scalar reaches the model files as a float
+        self._check_lwpr(settings, n_in)
+        return LWPR(settings=settings)
 
     # ------------------------------------------------------------ learning
     def _inputs(self, inputs: StepInputs) -> FloatArray:

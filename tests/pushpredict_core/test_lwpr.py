@@ -19,6 +19,7 @@ targets). Checked during development against a C re-typing of the library's
 from __future__ import annotations
 
 import json
+from dataclasses import FrozenInstanceError, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ import numpy as np
 import pytest
 
 from pushpredict_core.errors import NotFittedError, ValidationError
-from pushpredict_core.lwpr import LWPR
+from pushpredict_core.lwpr import LWPR, LWPRSettings
 
 
 def cross(X: np.ndarray) -> np.ndarray:
@@ -254,6 +255,16 @@ def test_state_round_trip_through_npz_and_json(tmp_path: Path) -> None:
     y2, c2 = again.predict(Xt, return_conf=True)
     np.testing.assert_array_equal(y1, y2)
     np.testing.assert_array_equal(c1, c2)
+    # the settings come back as they were, and so does the whole state
+    assert isinstance(again.settings, LWPRSettings) and again.settings == model.settings
+    assert again.settings.init_D is not model.settings.init_D  # an array now, equal by value
+    again_state = again.get_state()
+    assert again_state.keys() == state.keys()
+    for key, v in state.items():
+        if isinstance(v, np.ndarray):
+            np.testing.assert_array_equal(again_state[key], v, err_msg=key)
+        else:
+            assert again_state[key] == v, key
     # training continues identically
     model.partial_fit(X[:50], Y[:50])
     again.partial_fit(X[:50], Y[:50])
@@ -370,3 +381,119 @@ def test_max_activation_is_one_at_centres_and_zero_far_away() -> None:
                                             axis=2)), axis=1)
         np.testing.assert_allclose(act[:5, 0], ref, rtol=1e-10, atol=1e-14)
         assert np.all(model.max_activation(np.array([[60.0, 60.0]])) == 0.0)
+
+
+# ----------------------------------------------------------------- settings
+def test_settings_are_one_frozen_object_with_the_library_defaults() -> None:
+    s = LWPRSettings()
+    assert LWPRSettings.names() == (
+        "init_D", "init_alpha", "w_gen", "w_prune", "diag_only", "update_D", "meta", "meta_rate", "penalty",
+        "init_lambda", "final_lambda", "tau_lambda", "add_threshold", "init_S2", "kernel", "norm_in", "norm_out",
+        "max_rfs",
+    )
+    assert s.to_dict() == {
+        "init_D": 25.0, "init_alpha": 50.0, "w_gen": 0.1, "w_prune": 1.0, "diag_only": True, "update_D": True,
+        "meta": False, "meta_rate": 250.0, "penalty": 1e-6, "init_lambda": 0.999, "final_lambda": 0.99999,
+        "tau_lambda": 0.9999, "add_threshold": 0.5, "init_S2": 1e-10, "kernel": "gaussian", "norm_in": None,
+        "norm_out": None, "max_rfs": None,
+    }
+    with pytest.raises(FrozenInstanceError):
+        s.w_gen = 0.5  # type: ignore[misc]
+    assert LWPR().settings == s
+    # keyword settings go through from_dict; values are stored as given
+    m = LWPR(init_D=[30.0, 60.0], w_gen=0.2)
+    assert m.settings == LWPRSettings.from_dict({"init_D": [30.0, 60.0], "w_gen": 0.2})
+    assert m.settings.init_D == [30.0, 60.0]
+    assert LWPR(settings=m.settings).settings is m.settings
+    base = LWPRSettings(w_gen=0.3)
+    assert LWPRSettings.from_dict({"meta": True}, base=base) == LWPRSettings(w_gen=0.3, meta=True)
+    assert LWPRSettings(init_D=np.array([1.0, 2.0])) == LWPRSettings(init_D=[1.0, 2.0])
+    assert LWPRSettings(init_D=[1.0, 2.0]) != LWPRSettings(init_D=[1.0, 3.0])
+    assert hash(LWPRSettings(init_D=np.array([1.0, 2.0]))) == hash(LWPRSettings(init_D=[1.0, 2.0]))
+
+
+def test_unknown_settings_are_refused() -> None:
+    with pytest.raises(ValidationError, match=r"LWPR: unknown setting\(s\) \['w_gen_'\]"):
+        LWPR(w_gen_=0.2)
+    with pytest.raises(ValidationError, match=r"unknown setting\(s\) \['bandwidth'\]"):
+        LWPRSettings.from_dict({"bandwidth": 1.0, "w_gen": 0.2})
+    with pytest.raises(TypeError, match="not both"):
+        LWPR(settings=LWPRSettings(), w_gen=0.2)
+    with pytest.raises(TypeError, match="must be an LWPRSettings"):
+        LWPR(settings={"w_gen": 0.2})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("values", "match"),
+    [
+        ({"w_gen": "0.5"}, "w_gen must lie in"),
+        ({"w_gen": True}, "w_gen must lie in"),
+        ({"w_prune": np.nan}, "w_prune must be > 0"),
+        ({"diag_only": 1}, "diag_only must be true or false, got 1"),
+        ({"meta": "yes"}, "meta must be true or false"),
+        ({"update_D": None}, "update_D must be true or false"),
+        ({"final_lambda": 0.0}, r"final_lambda must lie in \(0, 1\]"),
+        ({"init_D": "abc"}, "init_D must be numeric, got 'abc'"),
+        ({"init_D": True}, "init_D must be numeric"),
+        ({"init_D": [[1.0, 2.0]]}, "init_D must be a square matrix"),
+        ({"init_D": [1.0, np.inf]}, "init_D must be a positive scalar"),
+        ({"init_D": np.ones((2, 2, 2))}, "init_D must be a positive scalar"),
+        ({"init_alpha": [1.0, 2.0]}, "init_alpha must be a positive scalar or a square array"),
+        ({"kernel": ["gaussian"]}, "kernel must be one of"),
+        ({"max_rfs": 2.5}, "max_rfs must be a positive integer"),
+        ({"max_rfs": True}, "max_rfs must be a positive integer"),
+        ({"norm_in": [[1.0]]}, "norm_in must be a positive scalar or a 1-D array"),
+    ],
+)
+def test_check_names_the_bad_setting_without_the_data_widths(values: dict[str, Any], match: str) -> None:
+    s = LWPRSettings.from_dict(values)
+    with pytest.raises(ValidationError, match=match):
+        s.check()
+    with pytest.raises(ValidationError, match=match):  # and the same at fit
+        LWPR(settings=s).fit(np.zeros((3, 2)), np.zeros(3))
+
+
+def test_check_with_widths_adds_the_shape_rules() -> None:
+    s = LWPRSettings(init_D=[1.0, 2.0, 3.0], init_alpha=np.ones((3, 3)), norm_in=[1.0, 2.0, 3.0], norm_out=2.0)
+    assert s.check() is s and s.check(3, 1) is s and s.check(3, 4) is s
+    with pytest.raises(ValidationError, match="init_D has 3 entries but the model has 2 inputs"):
+        s.check(2, 1)
+    with pytest.raises(ValidationError, match=r"init_alpha must be a positive scalar or \(4, 4\)"):
+        replace(s, init_D=1.0).check(4, 1)
+    with pytest.raises(ValidationError, match=r"norm_out must be a positive scalar or array of shape \(2,\)"):
+        replace(s, norm_out=[1.0, 2.0, 3.0]).check(3, 2)
+    # the derived internals follow the checked settings
+    m = LWPR(settings=s).fit(np.zeros((4, 3)), np.zeros(4))
+    np.testing.assert_array_equal(m._init_D, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(m._norm_in, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(m._norm_out, [2.0])
+
+
+def test_state_settings_are_checked_and_unknown_ones_refused() -> None:
+    state = LWPR(w_gen=0.2).fit(np.zeros((3, 2)), np.zeros(3)).get_state()
+    with pytest.raises(ValidationError, match=r"unknown setting\(s\) \['setting.w_gen_'\]"):
+        LWPR.from_state({**state, "setting.w_gen_": 0.2})
+    with pytest.raises(ValidationError, match="w_gen must lie in"):
+        LWPR.from_state({**state, "setting.w_gen": 1.5})
+    broken = dict(state)
+    del broken["setting.kernel"]
+    with pytest.raises(ValidationError, match=r"missing key 'setting\.kernel'"):
+        LWPR.from_state(broken)
+
+
+def test_a_state_written_before_the_settings_object_loads() -> None:
+    """The LWPR state inside a model file written by the code before :class:`LWPRSettings`
+    (tests/data/models/lwpr-ga-v1.npz) loads with the settings it was trained with."""
+    from pushpredict_core.modelfile import read_model
+
+    arrays, meta = read_model(Path(__file__).parents[1] / "data" / "models" / "lwpr-ga-v1.npz")
+    state: dict[str, Any] = dict(meta["state"]["lwpr"])
+    state.update({k[5:]: v for k, v in arrays.items() if k.startswith("lwpr.")})
+    model = LWPR.from_state(state)
+    assert model.settings == replace(
+        LWPRSettings(init_D=[0.1] * 24, init_alpha=40.0, w_gen=0.3, w_prune=0.95, meta_rate=200.0,
+                     penalty=1e-5, init_lambda=0.99, final_lambda=0.9999, tau_lambda=0.999, add_threshold=0.4,
+                     max_rfs=6),
+        norm_in=state["setting.norm_in"], norm_out=state["setting.norm_out"],
+    )
+    assert model.n_in_ == 24 and model.n_out_ == 6 and list(model.n_rfs_) == [6, 2, 2, 2, 2, 2]

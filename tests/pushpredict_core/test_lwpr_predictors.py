@@ -190,3 +190,107 @@ def test_partial_fit_continues_the_same_model(data) -> None:
     fresh = _lwpr("LWPR-G", shuffle=False).partial_fit(a)
     plain = _lwpr("LWPR-G", shuffle=False).fit(a)
     np.testing.assert_array_equal(fresh.model_.predict(Xt[:, :18]), plain.model_.predict(Xt[:, :18]))
+
+
+# ------------------------------------------------------------------ settings interface
+#: The settings interface as it was before LWPR's settings got their one owner (LWPRSettings),
+#: captured from that code: experiment cells hash these dicts and model files store them.
+SETTING_NAMES = [
+    "param", "init_D", "init_alpha", "w_gen", "w_prune", "diag_only", "update_D", "meta", "meta_rate", "penalty",
+    "init_lambda", "final_lambda", "tau_lambda", "add_threshold", "max_rfs", "n_epochs", "shuffle", "seed",
+    "min_scale", "rel_scale", "finger_radius", "env_frames",
+]
+DEFAULT_SETTINGS = {
+    "param": "euler", "init_D": 0.5, "init_alpha": 50.0, "w_gen": 0.2, "w_prune": 0.9, "diag_only": True,
+    "update_D": True, "meta": False, "meta_rate": 250.0, "penalty": 1e-06, "init_lambda": 0.999,
+    "final_lambda": 0.99999, "tau_lambda": 0.9999, "add_threshold": 0.5, "max_rfs": None, "n_epochs": 1,
+    "shuffle": True, "seed": 0, "min_scale": 1e-06, "rel_scale": 0.1, "finger_radius": 0.015, "env_frames": None,
+}
+CUSTOM = {
+    "init_D": [0.1] * 24, "init_alpha": 40.0, "w_gen": 0.3, "w_prune": 0.95, "diag_only": True, "update_D": True,
+    "meta": True, "meta_rate": 200.0, "penalty": 1e-05, "init_lambda": 0.99, "final_lambda": 0.9999,
+    "tau_lambda": 0.999, "add_threshold": 0.4, "max_rfs": 6, "n_epochs": 2, "shuffle": False, "seed": 4,
+    "min_scale": 1e-05, "rel_scale": 0.2, "finger_radius": 0.01, "env_frames": [[0.05, 0.0, -0.025]],
+}
+MODELS = Path(__file__).parents[1] / "data" / "models"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_flat_settings_interface_is_unchanged(name: str) -> None:
+    cls = get_predictor_class(name)
+    assert cls.setting_names() == SETTING_NAMES
+    default = make_predictor(name).get_settings()
+    assert default == DEFAULT_SETTINGS and list(default) == SETTING_NAMES
+    assert make_predictor(name, init_D=0.02).get_settings() == {**DEFAULT_SETTINGS, "init_D": 0.02}
+    custom = make_predictor(name, **CUSTOM).get_settings()
+    assert custom == {"param": "euler", **CUSTOM} and list(custom) == SETTING_NAMES
+    assert type(custom["init_D"]) is list  # values come back as given
+
+
+def test_the_lwpr_settings_are_held_in_one_lwpr_settings_object(data) -> None:
+    from dataclasses import replace
+
+    from pushpredict_core.lwpr import LWPRSettings
+    from pushpredict_core.predictors.lwpr import LWPR_DEFAULTS
+
+    m = _lwpr("LWPR-G")
+    assert isinstance(m.lwpr, LWPRSettings) and m.lwpr == LWPR_DEFAULTS
+    assert LWPR_DEFAULTS == replace(LWPRSettings(), init_D=0.5, w_gen=0.2, w_prune=0.9)  # the rest: the library's
+    m = _lwpr("LWPR-G", init_D=0.02, meta=True).fit(data[0][:4])
+    assert m.lwpr == replace(LWPR_DEFAULTS, init_D=0.02, meta=True)
+    # the fitted model has exactly these settings plus the data's scales
+    s = m.model_.settings
+    assert s == replace(m.lwpr, norm_in=s.norm_in, norm_out=s.norm_out)
+    assert np.asarray(s.norm_in).shape == (18,) and np.asarray(s.norm_out).shape == (6,)
+
+
+def test_lwpr_settings_the_predictors_do_not_take_are_refused() -> None:
+    for key in ("kernel", "init_S2", "norm_in", "norm_out"):
+        with pytest.raises(ValidationError, match=rf"LWPR-G: unknown setting\(s\) \['{key}'\]"):
+            make_predictor("LWPR-G", **{key: 1.0})
+    with pytest.raises(TypeError, match=r"unexpected keyword argument\(s\) \['kernel'\]"):
+        get_predictor_class("LWPR-G")(kernel="bisquare")
+
+
+@pytest.mark.parametrize(
+    ("settings", "match"),
+    [
+        ({"diag_only": "yes"}, "LWPR-G: diag_only must be true or false"),
+        ({"init_D": "abc"}, "LWPR-G: init_D must be numeric, got 'abc'"),
+        ({"max_rfs": 0}, "LWPR-G: max_rfs must be a positive integer"),
+        ({"tau_lambda": 2.0}, r"LWPR-G: tau_lambda must lie in \[0, 1\]"),
+        ({"init_D": np.eye(18).tolist()}, "LWPR-G: init_D must be a positive scalar or a list .*not a matrix"),
+    ],
+)
+def test_bad_lwpr_settings_are_refused_at_fit_and_at_load(lwpr_g, data, settings: dict[str, Any], match: str) -> None:
+    with pytest.raises(ValidationError, match=match):
+        make_predictor("LWPR-G", **settings).fit(data[0][:2])
+    arrays, meta = lwpr_g.get_state()
+    meta = {**meta, "settings": {**meta["settings"], **settings}}
+    with pytest.raises(ValidationError, match=match):
+        get_predictor_class("LWPR-G").from_state(arrays, meta)
+
+
+def test_a_model_file_written_before_the_settings_object_loads_and_predicts_identically() -> None:
+    """tests/data/models/lwpr-ga-v1.npz was written by the code before LWPRSettings (see the README there)."""
+    from pushpredict_core.modelfile import load_model
+
+    m, meta = load_model(MODELS / "lwpr-ga-v1.npz")
+    assert isinstance(m, LWPRPredictor) and m.name == "LWPR-GA"
+    assert m.get_settings() == {"param": "euler", **CUSTOM, "meta": False} == meta["settings"]
+    with np.load(MODELS / "lwpr-ga-v1.expected.npz") as z:
+        want = {k: z[k] for k in z.files}
+    pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
+                                rng=0)
+    np.testing.assert_array_equal(pos, want["pos"])
+    np.testing.assert_array_equal(quat, want["quat"])
+    np.testing.assert_array_equal(conf, want["conf"])
+
+
+def test_model_files_keep_the_settings_as_given(data, tmp_path: Path) -> None:
+    from pushpredict_core.modelfile import load_model, save_model
+
+    m = _lwpr("LWPR-G", init_D=[0.4] * 18, w_gen=0.25).fit(data[0][:4])
+    again, meta = load_model(save_model(tmp_path / "m.npz", m))
+    assert meta["settings"] == m.get_settings() == again.get_settings()
+    assert again.get_settings()["init_D"] == [0.4] * 18 and again.lwpr == m.lwpr

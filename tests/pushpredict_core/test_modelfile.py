@@ -13,7 +13,7 @@ from pushpredict_core.errors import ModelFileError
 from pushpredict_core.modelfile import FORMAT_VERSION, META_KEY, episodes_digest, load_model, read_model, save_model
 from pushpredict_core.predictors import make_predictor
 
-ALL = ("KDEF-G", "KDEF-GA", "KDEF-GAE", "KDE-GA", "KDE-GAE", "static", "attached")
+ALL = ("KDEF-G", "KDEF-GA", "KDEF-GAE", "KDE-GA", "KDE-GAE", "LWPR-G", "static", "attached")
 
 
 @pytest.fixture(scope="module")
