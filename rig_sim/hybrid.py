@@ -46,7 +46,7 @@ from pushpredict_core.predictors.base import register
 from pushpredict_core.predictors.hybrid import ResidualKernel
 from pushpredict_core.shapes import Shape
 from pushpredict_core.transforms import canonical_quat
-from rig_sim.predictor import TUNE_PARAMS, PhysicsPredictor, _replay_world
+from rig_sim.predictor import TUNE_MAX, TUNE_PARAMS, PhysicsPredictor, PhysicsTuning, _replay_world
 from rig_sim.stepper import StepEngine, substeps
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, load_world
 
@@ -55,10 +55,6 @@ FloatArray = NDArray[np.float64]
 #: training proposals per process, keyed on the episode and the engine (cross-validation folds share pushes)
 _PROPOSALS: dict[str, Pose] = {}
 _PROPOSALS_MAX = 20_000
-
-PHYSICS_SETTINGS = ("grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution",
-                    "tune_episodes", "seed")
-
 
 def episode_rate(episodes: Sequence[Episode]) -> float:
     """The recording rate (Hz) of the episodes: from their stamps (which must be evenly spaced within
@@ -84,13 +80,13 @@ def nominal_physics(object_id: str, shape: Shape, tuned: dict[str, float]) -> Ob
 
 
 def check_tuned(name: str, tuned: Any) -> dict[str, float]:
-    """Tuned engine parameters: the four ``TUNE_PARAMS``, finite, >= 0, restitution <= 1."""
+    """Tuned engine parameters: the four ``TUNE_PARAMS``, finite, >= 0, at most ``TUNE_MAX`` (restitution 1)."""
     try:
         out = {k: float(tuned[k]) for k in TUNE_PARAMS}
     except (KeyError, TypeError, ValueError) as exc:
         raise ValidationError(f"{name}: tuned engine parameters missing or not numbers ({exc})") from exc
     for k, v in out.items():
-        if not (np.isfinite(v) and 0.0 <= v <= (1.0 if k == "restitution" else 10.0)):
+        if not (np.isfinite(v) and 0.0 <= v <= TUNE_MAX[k]):
             raise ValidationError(f"{name}: tuned {k} = {v!r} out of range")
     return out
 
@@ -242,42 +238,35 @@ class PyBulletEngine:
 
 
 class _Hybrid(ResidualKernel):
-    """A residual kernel learner on the tuned PyBullet engine (module docstring)."""
+    """A residual kernel learner on the tuned PyBullet engine (module docstring).
 
-    def __init__(
-        self,
-        *,
-        grid: str = "quick",
-        lateral_friction: Sequence[float] | None = None,
-        spinning_friction: Sequence[float] | None = None,
-        rolling_friction: Sequence[float] | None = None,
-        restitution: Sequence[float] | None = None,
-        tune_episodes: int = 8,
-        seed: int = 0,
-        **kernel: Any,
-    ) -> None:
-        super().__init__(**kernel)
-        self.grid = grid
-        self.lateral_friction = lateral_friction
-        self.spinning_friction = spinning_friction
-        self.rolling_friction = rolling_friction
-        self.restitution = restitution
-        self.tune_episodes = tune_episodes
-        self.seed = seed
+    Settings (keyword-only): the engine's tuning, the fields of
+    :class:`~rig_sim.predictor.PhysicsTuning` (``grid``, ``lateral_friction``, ...,
+    ``tune_episodes``, ``seed``; held in :attr:`tuning`, tuned as the ``physics`` baseline
+    tunes), then those of :class:`~pushpredict_core.predictors.hybrid.ResidualKernel`.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        tuning = {k: settings.pop(k) for k in PhysicsTuning.names() if k in settings}
+        super().__init__(**settings)
+        self.tuning = PhysicsTuning.from_dict(tuning)
 
     @classmethod
     def setting_names(cls) -> list[str]:
-        return [*PHYSICS_SETTINGS, *ResidualKernel.setting_names()]
+        return [*PhysicsTuning.names(), *ResidualKernel.setting_names()]
+
+    def _nested_settings(self) -> dict[str, Any]:
+        return self.tuning.to_dict()
 
     def _physics(self, rate_hz: float) -> PhysicsPredictor:
-        return PhysicsPredictor(
-            grid=self.grid, lateral_friction=self.lateral_friction, spinning_friction=self.spinning_friction,
-            rolling_friction=self.rolling_friction, restitution=self.restitution,
-            tune_episodes=self.tune_episodes, rate_hz=rate_hz, seed=self.seed)
+        return PhysicsPredictor(rate_hz=rate_hz, **self.tuning.to_dict())
 
     def _check_settings(self) -> None:
         super()._check_settings()
-        self._physics(15.0)._check_settings()
+        try:
+            self.tuning.check()
+        except ValidationError as exc:
+            raise ValidationError(f"{self.name}: {exc}") from exc
 
     def _fit(self, episodes: list[Episode]) -> None:
         """Tune the engine as ``physics`` does, then learn the residuals of its proposals."""

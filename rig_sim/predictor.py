@@ -14,8 +14,8 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Sequence
-from dataclasses import asdict, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,103 @@ GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     },
 }
 TUNE_PARAMS = ("lateral_friction", "spinning_friction", "rolling_friction", "restitution")
+#: Largest value of each tuned parameter (as the world file allows; restitution is at most 1).
+TUNE_MAX: dict[str, float] = {"lateral_friction": 10.0, "spinning_friction": 10.0, "rolling_friction": 10.0,
+                              "restitution": 1.0}
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+@dataclass(frozen=True)
+class PhysicsTuning:
+    """How the engine's friction and restitution are tuned: a grid search on the first training pushes.
+
+    The one owner of these settings; the ``physics`` baseline (:class:`PhysicsPredictor`) and the
+    hybrids (:mod:`rig_sim.hybrid`) hold one each and take its fields flat among their own settings.
+    Values are stored as given (a list stays a list); :meth:`check` validates them.
+
+    Parameters
+    ----------
+    grid : {"smoke", "quick", "full"}
+        The named grid (:data:`GRIDS`).
+    lateral_friction, spinning_friction, rolling_friction, restitution : list of float, optional
+        Values searched instead of the named grid's (finite, >= 0, at most :data:`TUNE_MAX`).
+    tune_episodes : int >= 1
+        The grid is scored on the first this many training pushes.
+    seed : int >= 0
+        Seed of the object surface points the scores are measured at.
+    """
+
+    grid: str = "quick"
+    lateral_friction: Sequence[float] | None = None
+    spinning_friction: Sequence[float] | None = None
+    rolling_friction: Sequence[float] | None = None
+    restitution: Sequence[float] | None = None
+    tune_episodes: int = 8
+    seed: int = 0
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The setting names, in the order of the fields."""
+        return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, base: PhysicsTuning | None = None) -> PhysicsTuning:
+        """Settings from ``values`` by name, the others from ``base`` (default: the defaults above).
+
+        Unknown names are refused; the values are not checked here (see :meth:`check`).
+        """
+        unknown = sorted(set(values) - set(cls.names()))
+        if unknown:
+            raise ValidationError(f"physics tuning: unknown setting(s) {unknown} (allowed: {list(cls.names())})")
+        return replace(base, **values) if base is not None else cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings by name, values as stored."""
+        return {name: getattr(self, name) for name in self.names()}
+
+    def check(self) -> PhysicsTuning:
+        """Validate every setting (:meth:`search_grid` included); returns ``self``.
+
+        Raises
+        ------
+        ValidationError
+            Naming the first invalid setting.
+        """
+        self.search_grid()
+        if not (_is_int(self.tune_episodes) and self.tune_episodes >= 1):
+            raise ValidationError(f"tune_episodes must be an integer >= 1, got {self.tune_episodes!r}")
+        if not (_is_int(self.seed) and self.seed >= 0):
+            raise ValidationError(f"seed must be an integer >= 0, got {self.seed!r}")
+        return self
+
+    def search_grid(self) -> dict[str, tuple[float, ...]]:
+        """The grid searched (the named grid, with explicit lists overriding it)."""
+        if not (isinstance(self.grid, str) and self.grid in GRIDS):
+            raise ValidationError(f"unknown grid {self.grid!r} (expected one of {sorted(GRIDS)})")
+        g = dict(GRIDS[self.grid])
+        for k in TUNE_PARAMS:
+            v = getattr(self, k)
+            if v is None:
+                continue
+            if isinstance(v, (str, bytes)) or not isinstance(v, (Sequence, np.ndarray)) or not all(
+                isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+                for x in v
+            ):
+                raise ValidationError(f"{k} must be a list of numbers, got {v!r}")
+            g[k] = tuple(float(x) for x in v)
+        for k, vals in g.items():
+            if len(vals) == 0:
+                raise ValidationError(f"empty tuning grid for {k}")
+            if any(not np.isfinite(x) or x < 0 for x in vals):
+                raise ValidationError(f"{k} values must be finite and >= 0, got {vals}")
+            if k == "restitution" and any(x > 1 for x in vals):
+                raise ValidationError("restitution must be in [0, 1]")
+            if any(x > TUNE_MAX[k] for x in vals):
+                raise ValidationError(f"{k} values must be at most {TUNE_MAX[k]:g}, got {vals}")
+        return g
 
 
 #: replays of tuning episodes, per process: the folds of a cross-validation tune on
@@ -111,57 +208,42 @@ def _memo_replay(
 
 @register
 class PhysicsPredictor(Predictor):
-    """PyBullet replay with friction and restitution tuned on the training pushes."""
+    """PyBullet replay with friction and restitution tuned on the training pushes.
+
+    Parameters (keyword-only)
+    ----------
+    grid, lateral_friction, spinning_friction, rolling_friction, restitution, tune_episodes, seed
+        How the engine is tuned: the fields of :class:`PhysicsTuning` (their one owner, with
+        their defaults and checks), held together in :attr:`tuning`.
+    rate_hz : float
+        Recording rate of the replayed pushes (Hz).
+    """
 
     name = "physics"
     params = ()
     family = "engine"
 
-    def __init__(
-        self,
-        *,
-        grid: str = "quick",
-        lateral_friction: Sequence[float] | None = None,
-        spinning_friction: Sequence[float] | None = None,
-        rolling_friction: Sequence[float] | None = None,
-        restitution: Sequence[float] | None = None,
-        tune_episodes: int = 8,
-        rate_hz: float = RECORD_HZ,
-        seed: int = 0,
-    ) -> None:
-        self.grid = grid
-        self.lateral_friction = lateral_friction
-        self.spinning_friction = spinning_friction
-        self.rolling_friction = rolling_friction
-        self.restitution = restitution
-        self.tune_episodes = tune_episodes
+    def __init__(self, *, rate_hz: float = RECORD_HZ, **tuning: Any) -> None:
+        self.tuning = PhysicsTuning.from_dict(tuning)
         self.rate_hz = rate_hz
-        self.seed = seed
 
     # ------------------------------------------------------------ settings
-    def search_grid(self) -> dict[str, tuple[float, ...]]:
-        """The grid searched by :meth:`fit` (named grid, with explicit lists overriding it)."""
-        if self.grid not in GRIDS:
-            raise ValidationError(f"physics: unknown grid '{self.grid}' (expected one of {sorted(GRIDS)})")
-        g = dict(GRIDS[self.grid])
-        for k in TUNE_PARAMS:
-            v = getattr(self, k)
-            if v is not None:
-                g[k] = tuple(float(x) for x in v)
-        for k, vals in g.items():
-            if len(vals) == 0:
-                raise ValidationError(f"physics: empty tuning grid for {k}")
-            if any(not np.isfinite(x) or x < 0 for x in vals):
-                raise ValidationError(f"physics: {k} values must be finite and >= 0, got {vals}")
-        if any(x > 1 for x in g["restitution"]):
-            raise ValidationError("physics: restitution must be in [0, 1]")
-        return g
+    @classmethod
+    def setting_names(cls) -> list[str]:
+        """The tuning's settings (:class:`PhysicsTuning`) and ``rate_hz``, in their old order (before ``seed``)."""
+        names = list(PhysicsTuning.names())
+        names.insert(names.index("seed"), "rate_hz")
+        return names
+
+    def _nested_settings(self) -> dict[str, Any]:
+        return self.tuning.to_dict()
 
     def _check_settings(self) -> None:
         super()._check_settings()
-        self.search_grid()
-        if self.tune_episodes < 1:
-            raise ValidationError(f"physics: tune_episodes must be >= 1, got {self.tune_episodes}")
+        try:
+            self.tuning.check()
+        except ValidationError as exc:
+            raise ValidationError(f"{self.name}: {exc}") from exc
 
     def _nominal(self, object_id: str, values: dict[str, float]) -> ObjectPhysics:
         world = load_world()
@@ -174,13 +256,13 @@ class PhysicsPredictor(Predictor):
 
     # ------------------------------------------------------------ learning
     def _fit(self, episodes: list[Episode]) -> None:
-        grid = self.search_grid()
-        tune = episodes[: self.tune_episodes]
+        grid = self.tuning.search_grid()
+        tune = episodes[: self.tuning.tune_episodes]
         # the finger of the data (episode params; the rig's default otherwise), and no settling
         # phase for planar data: a real pusher starts touching the object, which rests on the table
         self.finger_radius_ = float(episodes[0].params.get("finger_radius", load_world().finger.radius))
         self.settle_ = not is_planar(episodes)
-        rng = np.random.default_rng(self.seed)
+        rng = np.random.default_rng(self.tuning.seed)
         best: tuple[float, dict[str, float]] | None = None
         scores = []
         for combo in itertools.product(*(grid[k] for k in TUNE_PARAMS)):

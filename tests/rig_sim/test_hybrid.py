@@ -20,6 +20,7 @@ from pushpredict_core.modelfile import load_model, save_model
 from pushpredict_core.predictors.base import get_predictor_class, make_predictor
 from pushpredict_data.bags import write_episodes
 from rig_sim.objects import resting_height
+from rig_sim.predictor import PhysicsTuning
 from rig_sim.replay import replay
 from rig_sim.world import ObjectPhysics, load_world
 
@@ -154,6 +155,9 @@ def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) 
         ({"grid": "huge"}, "unknown grid"),
         ({"lateral_friction": [-0.1]}, "finite and >= 0"),
         ({"tune_episodes": 0}, "tune_episodes"),
+        ({"grid": "huge"}, "HYBRID-KDEF-GA: unknown grid 'huge'"),  # the hybrid names itself
+        ({"seed": -2}, "HYBRID-KDEF-GA: seed must be an integer >= 0"),
+        ({"restitution": 0.1}, "HYBRID-KDEF-GA: restitution must be a list of numbers"),
         ({"param": "matrix"}, "param"),
     ],
 )
@@ -192,3 +196,58 @@ def test_cli_trains_evaluates_and_refuses_bad_settings(data: list[Episode], tmp_
     assert r.returncode == 2
     err = [ln for ln in r.stderr.strip().splitlines() if "pybullet build time" not in ln]  # PyBullet's import line
     assert len(err) == 1 and "prior_weight must be in" in err[0]
+
+
+# ------------------------------------------------------------------ settings interface
+#: The settings interface as it was before the engine's tuning settings got their one owner
+#: (rig_sim.predictor.PhysicsTuning, shared with ``physics``), captured from that code.
+DEFAULT_SETTINGS = {
+    "grid": "quick", "lateral_friction": None, "spinning_friction": None, "rolling_friction": None,
+    "restitution": None, "tune_episodes": 8, "seed": 0, "estimator": "mean", "prior_weight": 2.0,
+    "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
+    "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
+    "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
+    "selection_budget": 120.0, "selection_holdout": 0.1, "selection_steps": 600, "selection_evaluations": 80,
+    "contact_constraint": True, "contact_tolerance": 0.001, "support_gap": 0.003, "fall_rate_deg": None,
+    "engine": "compiled",
+}
+#: the customised hybrid of tests/data/models/hybrid-kdef-ga-v1.npz (differences from the defaults)
+CUSTOM = {
+    "grid": "smoke", "lateral_friction": [0.2], "spinning_friction": [0.02], "tune_episodes": 2, "seed": 1,
+    "prior_weight": 3.0, "m_max": 30, "bandwidths": "rule-of-thumb",
+}
+MODELS = Path(__file__).parents[1] / "data" / "models"
+TUNING = ("grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution", "tune_episodes", "seed")
+
+
+def test_the_flat_settings_interface_is_unchanged() -> None:
+    names = get_predictor_class("HYBRID-KDEF-GA").setting_names()
+    assert names == list(DEFAULT_SETTINGS)
+    default = make_predictor("HYBRID-KDEF-GA").get_settings()
+    assert default == DEFAULT_SETTINGS and list(default) == names
+    custom = make_predictor("HYBRID-KDEF-GA", **CUSTOM).get_settings()
+    assert custom == {**DEFAULT_SETTINGS, **CUSTOM} and list(custom) == names
+
+
+def test_the_hybrid_tunes_its_engine_with_the_physics_baselines_tuning_settings() -> None:
+    hyb = make_predictor("HYBRID-KDEF-GA", **CUSTOM)
+    tuning = {k: v for k, v in CUSTOM.items() if k in TUNING}
+    phys = make_predictor("physics", **tuning)
+    assert isinstance(hyb.tuning, PhysicsTuning) and hyb.tuning == phys.tuning == PhysicsTuning(**tuning)
+    assert make_predictor("HYBRID-KDEF-GA").tuning == PhysicsTuning()
+    engine = hyb._physics(30.0)
+    assert engine.tuning == hyb.tuning and engine.rate_hz == 30.0
+    assert {k: DEFAULT_SETTINGS[k] for k in TUNING} == PhysicsTuning().to_dict()  # one set of defaults
+
+
+def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identically() -> None:
+    """tests/data/models/hybrid-kdef-ga-v1.npz was written by the code before PhysicsTuning (see the README there)."""
+    m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
+    assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM} == meta["settings"]
+    with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
+        want = {k: z[k] for k in z.files}
+    pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
+                                rng=3)
+    np.testing.assert_array_equal(pos, want["pos"])
+    np.testing.assert_array_equal(quat, want["quat"])
+    np.testing.assert_array_equal(conf, want["conf"])

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import FrozenInstanceError, replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,8 +11,10 @@ import pytest
 import rig_sim.predictor
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.modelfile import load_model
 from pushpredict_core.predictors.base import get_predictor_class, make_predictor
 from rig_sim.dataset import simulate_pushes
+from rig_sim.predictor import PhysicsPredictor, PhysicsTuning
 from rig_sim.replay import replay
 from rig_sim.world import ObjectPhysics, load_world
 
@@ -64,11 +67,70 @@ def test_state_round_trip(nominal_data: list[Episode]) -> None:
         ({"grid": "huge"}, "unknown grid 'huge'"),
         ({"restitution": [1.5]}, "restitution must be in"),
         ({"tune_episodes": 0}, "tune_episodes"),
+        ({"tune_episodes": 1.5}, "physics: tune_episodes must be an integer >= 1, got 1.5"),
+        ({"seed": -1}, "physics: seed must be an integer >= 0, got -1"),
+        ({"lateral_friction": 0.5}, "physics: lateral_friction must be a list of numbers, got 0.5"),
+        ({"spinning_friction": ["a"]}, "physics: spinning_friction must be a list of numbers"),
+        ({"lateral_friction": [20.0]}, r"physics: lateral_friction values must be at most 10, got \(20.0,\)"),
+        ({"grid": 3}, "physics: unknown grid 3"),
     ],
 )
 def test_bad_settings(nominal_data: list[Episode], settings: dict, match: str) -> None:
     with pytest.raises(ValidationError, match=match):
         make_predictor("physics", **settings).fit(nominal_data[:1])
+    arrays, meta = make_predictor("physics", grid="smoke").fit(nominal_data[:1]).get_state()
+    with pytest.raises(ValidationError, match=match):  # and in a model file
+        get_predictor_class("physics").from_state(arrays, {**meta, "settings": {**meta["settings"], **settings}})
+
+
+# ------------------------------------------------------------------ settings interface
+#: The settings interface as it was before the tuning settings got their one owner (PhysicsTuning),
+#: captured from that code: experiment cells hash these dicts and model files store them.
+SETTING_NAMES = ["grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution",
+                 "tune_episodes", "rate_hz", "seed"]
+DEFAULT_SETTINGS = {"grid": "quick", "lateral_friction": None, "spinning_friction": None, "rolling_friction": None,
+                    "restitution": None, "tune_episodes": 8, "rate_hz": 15.0, "seed": 0}
+CUSTOM = {"grid": "smoke", "lateral_friction": [0.3, 0.6], "spinning_friction": [0.01],
+          "rolling_friction": [0.001], "restitution": [0.0], "tune_episodes": 1, "rate_hz": 15.0, "seed": 3}
+MODELS = Path(__file__).parents[1] / "data" / "models"
+
+
+def test_the_flat_settings_interface_is_unchanged() -> None:
+    assert get_predictor_class("physics").setting_names() == SETTING_NAMES
+    default = make_predictor("physics").get_settings()
+    assert default == DEFAULT_SETTINGS and list(default) == SETTING_NAMES
+    custom = make_predictor("physics", **CUSTOM).get_settings()
+    assert custom == CUSTOM and list(custom) == SETTING_NAMES
+
+
+def test_the_tuning_settings_are_one_physics_tuning_object() -> None:
+    m = make_predictor("physics", **CUSTOM)
+    assert isinstance(m, PhysicsPredictor) and m.rate_hz == 15.0
+    assert m.tuning == PhysicsTuning(**{k: v for k, v in CUSTOM.items() if k != "rate_hz"})
+    assert make_predictor("physics").tuning == PhysicsTuning()
+    assert m.tuning.check() is m.tuning
+    assert m.tuning.search_grid() == {"lateral_friction": (0.3, 0.6), "spinning_friction": (0.01,),
+                                      "rolling_friction": (0.001,), "restitution": (0.0,)}
+    assert PhysicsTuning(grid="smoke").search_grid() == rig_sim.predictor.GRIDS["smoke"]
+    with pytest.raises(FrozenInstanceError):
+        m.tuning.grid = "full"  # type: ignore[misc]
+    with pytest.raises(ValidationError, match=r"unknown setting\(s\) \['gird'\]"):
+        PhysicsTuning.from_dict({"gird": "full"})
+    with pytest.raises(ValidationError, match=r"physics: unknown setting\(s\) \['gird'\]"):
+        make_predictor("physics", gird="full")
+    assert PhysicsTuning.from_dict({"seed": 2}, base=PhysicsTuning(grid="full")) == PhysicsTuning(grid="full", seed=2)
+
+
+def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identically() -> None:
+    """tests/data/models/physics-v1.npz was written by the code before PhysicsTuning (see the README there)."""
+    m, meta = load_model(MODELS / "physics-v1.npz")
+    assert isinstance(m, PhysicsPredictor) and m.get_settings() == CUSTOM == meta["settings"]
+    with np.load(MODELS / "physics-v1.expected.npz") as z:
+        want = {k: z[k] for k in z.files}
+    pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"])
+    np.testing.assert_array_equal(pos, want["pos"])
+    np.testing.assert_array_equal(quat, want["quat"])
+    np.testing.assert_array_equal(conf, want["conf"])
 
 
 def test_tuning_replays_are_memoised_and_unchanged(
