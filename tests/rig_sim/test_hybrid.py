@@ -95,6 +95,38 @@ def test_a_hybrid_of_a_wrongly_tuned_engine_corrects_towards_the_data(data: list
     assert np.mean(e_hyb) < 0.7 * np.mean(e_phys), (e_hyb, e_phys)
 
 
+def test_resync_tol_keeps_the_engine_on_its_own_object_and_the_corrections(
+    data: list[Episode], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With resync_tol the engine's object is put back on the prediction only when they drift apart by
+    more than the tolerance, yet the corrections still accumulate: the rollout stays near the one that
+    resets the engine after every corrected step and far from the uncorrected engine."""
+    from rig_sim.stepper import StepEngine
+
+    train, ep = data[:4], data[4]
+    phys = make_predictor("physics", **WRONG).fit(train)
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(train)
+    calls = {"n": 0}
+    real = StepEngine.set_object
+
+    def counted(self: Any, *a: Any, **k: Any) -> Any:
+        calls["n"] += 1
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(StepEngine, "set_object", counted)
+    runs = {}
+    for tol in (0.0, 0.004):
+        hyb.resync_tol = tol
+        calls["n"] = 0
+        runs[tol] = (_rollout(hyb, ep)[0], calls["n"])
+    (p0, n0), (p4, n4) = runs[0.0], runs[0.004]
+    assert n0 > 50 and n4 < n0 / 3, (n0, n4)  # the engine is reset far less often
+    engine_only = _rollout(phys, ep)[0]
+    gap_corrections = np.linalg.norm(p0[-1] - engine_only[-1])
+    assert gap_corrections > 0.02  # the learner moves the final pose by centimetres (friction 4x the engine's)
+    assert np.linalg.norm(p4[-1] - p0[-1]) < 0.3 * gap_corrections  # and keeps doing so with the tolerance
+
+
 def test_model_file_round_trip_predicts_identically(data: list[Episode], tmp_path: Path) -> None:
     hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(data[:2])
     path = save_model(tmp_path / "hyb.npz", hyb)
@@ -159,6 +191,9 @@ def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) 
         ({"seed": -2}, "HYBRID-KDEF-GA: seed must be an integer >= 0"),
         ({"restitution": 0.1}, "HYBRID-KDEF-GA: restitution must be a list of numbers"),
         ({"param": "matrix"}, "param"),
+        ({"resync_tol": -0.001}, "resync_tol"),
+        ({"resync_tol": 0.5}, "resync_tol"),
+        ({"resync_tol": True}, "resync_tol"),
     ],
 )
 def test_bad_settings_are_refused(data: list[Episode], settings: dict[str, Any], match: str) -> None:
@@ -204,6 +239,7 @@ def test_cli_trains_evaluates_and_refuses_bad_settings(data: list[Episode], tmp_
 DEFAULT_SETTINGS = {
     "grid": "quick", "lateral_friction": None, "spinning_friction": None, "rolling_friction": None,
     "restitution": None, "tune_episodes": 8, "seed": 0, "estimator": "mean", "prior_weight": 2.0,
+    "resync_tol": 0.0,  # added after the v1 model file below (which loads with this default)
     "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
     "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
@@ -243,7 +279,8 @@ def test_the_hybrid_tunes_its_engine_with_the_physics_baselines_tuning_settings(
 def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identically() -> None:
     """tests/data/models/hybrid-kdef-ga-v1.npz was written by the code before PhysicsTuning (see the README there)."""
     m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
-    assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM} == meta["settings"]
+    assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM}
+    assert {**meta["settings"], "resync_tol": 0.0} == m.get_settings()  # the file predates resync_tol
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
