@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from pushpredict.experiments.paper import INFO_TABLES, L_TABLES
-from pushpredict.experiments.spec import LEARNED_SUFFIX, Experiment
+from pushpredict.experiments.spec import LEARNED_SUFFIX, Experiment, predictor_family
 
 MEASURES = ("e_av_norm", "e_f_norm", "e_av", "e_f")
 COLUMN = {"e_av_norm": "E_av_norm", "e_f_norm": "E_f_norm", "e_av": "E_av", "e_f": "E_f"}
@@ -165,11 +165,12 @@ def _diff(c: Mapping[str, Any]) -> str:
 
 
 def info_level(label: str) -> tuple[str, str] | None:
-    name = label.split()[0]
-    for fam in ("KDEF", "KDE", "LWPR"):
-        if name.startswith(fam + "-"):
-            return fam, name.split("-", 1)[1]
-    return None
+    """The row and column of a learner's variant in the information tables: its method and the
+    information it uses (``KDEF-GA quat`` -> ``("KDEF", "GA")``); None for the other predictors."""
+    if predictor_family(label) not in ("kernel", "lwpr"):
+        return None
+    method, _, level = label.split()[0].partition("-")
+    return method, level
 
 
 def info_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], measure: str) -> str:
@@ -194,7 +195,7 @@ def info_table(exp: Experiment, rows: Sequence[Mapping[str, Any]], measure: str)
             cells = ["" if lv != level[1] else fmt(r[measure], r[measure + "_se"]) for lv in levels]
             lines.append(f"| {lb} | " + " | ".join(cells) + " |")
     for lb, r in by.items():  # the hybrids: global and agent inputs plus the engine's proposal
-        if lb.startswith("HYBRID-"):
+        if predictor_family(lb) == "hybrid":
             lines.append(f"| {lb} | | {fmt(r[measure], r[measure + '_se'])} | |")
     for base in ("physics", "static", "attached"):
         if base in by:

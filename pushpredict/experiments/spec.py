@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from pushpredict_core.errors import ValidationError
+from pushpredict_core.predictors.base import available_predictors, get_predictor_class
 
 KDE_FAMILIES = ("KDEF-G", "KDEF-GA", "KDEF-GAE", "KDE-GA", "KDE-GAE")
 LWPR_FAMILIES = ("LWPR-G", "LWPR-GA", "LWPR-GAE")
@@ -35,6 +36,22 @@ BASELINES = ("physics", "static", "attached")
 PARAMS = ("euler", "quat", "vmf")
 EXPERIMENTS = ("L1", "L2", "L3", "A", "S1", "S2", "S3", "R1", "R2")
 PROFILES = ("smoke", "quick", "full")
+#: Which of a profile's settings dicts the predictors of each family
+#: (:attr:`pushpredict_core.predictors.base.Predictor.family`) get, in this order; the hybrid is
+#: a kernel learner on the residuals of the tuned engine, so it gets both of theirs.
+FAMILY_PROFILE_SETTINGS: dict[str, tuple[str, ...]] = {
+    "kernel": ("kde_settings",),
+    "lwpr": ("lwpr_settings",),
+    "engine": ("physics_settings",),
+    "hybrid": ("kde_settings", "physics_settings"),
+    "baseline": (),
+}
+
+
+def predictor_family(label: str) -> str:
+    """The family of a variant's predictor, from its name or label (``KDEF-GA quat LB+C``: the
+    predictor is the first word); an unknown predictor raises ValidationError."""
+    return get_predictor_class(label.split()[0]).family
 
 
 @dataclass(frozen=True)
@@ -119,17 +136,18 @@ class Variant:
 
     @property
     def family(self) -> str:
-        return self.name
+        """The predictor's family (``kernel``, ``lwpr``, ``engine``, ``hybrid`` or ``baseline``)."""
+        return predictor_family(self.name)
 
 
 def table_variants() -> list[Variant]:
     """All predictor variants of Tables III-VIII, then the baselines."""
     out: list[Variant] = []
-    for fam in ("KDEF-G", "LWPR-G", "KDEF-GA", "LWPR-GA", "KDEF-GAE", "LWPR-GAE", "KDE-GA", "KDE-GAE"):
-        if fam.startswith("LWPR"):
-            out.append(Variant(fam, "euler"))
+    for name in ("KDEF-G", "LWPR-G", "KDEF-GA", "LWPR-GA", "KDEF-GAE", "LWPR-GAE", "KDE-GA", "KDE-GAE"):
+        if predictor_family(name) == "lwpr":  # the paper's tables give LWPR in Euler angles only
+            out.append(Variant(name, "euler"))
         else:
-            out.extend(Variant(fam, p) for p in PARAMS)
+            out.extend(Variant(name, p) for p in PARAMS)
     out.extend(LEARNED_VARIANTS)
     out.extend(Variant(b) for b in BASELINES)
     return out
@@ -151,6 +169,13 @@ HYBRID_VARIANTS = (Variant("HYBRID-KDEF-GA", "quat", "learned"),)
 
 @dataclass(frozen=True)
 class Profile:
+    """How big an experiment run is, and the settings its predictors get.
+
+    ``kde_settings``, ``lwpr_settings`` and ``physics_settings`` go to the predictors of the
+    families named in :data:`FAMILY_PROFILE_SETTINGS`; a key that one of those predictors does
+    not have is refused when the profile is built (:func:`check_profile_settings`).
+    """
+
     name: str
     scale: float  # multiplies the paper's numbers of pushes
     min_pushes: int
@@ -166,6 +191,30 @@ class Profile:
     holdout_pushes: tuple[int, int] = (40, 10)
     sizes_l: dict[str, tuple[int, ...]] = field(default_factory=dict)
     variants_l: str = "table"  # "table" or "generalisation"
+
+    def __post_init__(self) -> None:
+        check_profile_settings(self)
+
+
+def check_profile_settings(prof: Profile) -> None:
+    """Refuse a profile settings key that a predictor receiving that dict does not have.
+
+    Every registered predictor whose family gets the dict (:data:`FAMILY_PROFILE_SETTINGS`) must
+    accept every key: the experiments pass the settings on unfiltered, so a typo would otherwise
+    fail in the middle of a run (or, before, silently do nothing).
+    """
+    classes = [get_predictor_class(n) for n in available_predictors()]
+    for dict_name in ("kde_settings", "lwpr_settings", "physics_settings"):
+        given = getattr(prof, dict_name)
+        receivers = [c for c in classes if dict_name in FAMILY_PROFILE_SETTINGS[c.family]]
+        for key in given:
+            refusing = [c.name for c in receivers if key not in c.setting_names()]
+            if refusing:
+                families = sorted({f for f, names in FAMILY_PROFILE_SETTINGS.items() if dict_name in names})
+                raise ValidationError(
+                    f"profile {prof.name}: {dict_name} (for the {' and '.join(families)} predictors): "
+                    f"unknown setting '{key}' (not a setting of {', '.join(refusing)})"
+                )
 
 
 def profile(name: str) -> Profile:

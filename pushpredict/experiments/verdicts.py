@@ -17,7 +17,7 @@ favours the learners; the verdicts say so rather than correct for it.
 - R2 (not one of the paper's), per held-out MIT shape: the best learner on that shape
   against ``static``; supported if better on all shapes but at most one (3 of 4).  Beside it, the
   same learner against ``physics`` tuned on the other shapes' pushes (counted, not part of the rule).
-- HYB (not one of the paper's; issue 19), per L experiment: the best hybrid (``HYBRID-*``) against
+- HYB (not one of the paper's; issue 19), per L experiment: the best hybrid (predictor family ``hybrid``) against
   ``physics`` and against the best pure learner; supported if better than both in at least two of
   the three.
 - H2 (A) and H3 (each of S1-S3): learner against ``static`` (it predicts
@@ -34,15 +34,16 @@ from typing import Any
 
 import numpy as np
 
-LEARNED = ("KDEF", "KDE", "LWPR")
+from pushpredict.experiments.spec import predictor_family
 
 
 def _is_learned(label: str) -> bool:
-    return label.split()[0].split("-")[0] in LEARNED
+    """A pure learner (kernel or LWPR); the hybrids are compared on their own (HYB)."""
+    return predictor_family(label) in ("kernel", "lwpr")
 
 
 def _is_hybrid(label: str) -> bool:
-    return label.startswith("HYBRID-")
+    return predictor_family(label) == "hybrid"
 
 
 def _per_push(cells: Sequence[Mapping[str, Any]], label: str, size: int | None) -> dict[tuple[int, int], float]:

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from pushpredict.experiments.runner import check_names, execute, plan_cells
+from pushpredict.experiments.runner import Cell, check_names, execute, plan_cells
 from pushpredict.experiments.spec import build, profile
 from pushpredict_core.errors import ValidationError
 
@@ -166,18 +169,19 @@ def test_lwpr_folds_run_as_one_tree(tmp_path: Path, smoke_all: Path) -> None:
     exp = type(exp)(exp.name, exp.title, tuple(v for v in exp.variants if v.label in ("LWPR-G euler", "static")),
                     sizes=exp.sizes, pool=exp.pool)
     paths: dict[DataSpec, Path] = {s: smoke_all / "cache" / f"{s.key()}.mcap" for s in exp.pool}
-    tasks = plan_cells(exp, prof, paths, {}, tmp_path, 0)
-    lwpr = [t for t in tasks if t["variant"][0] == "LWPR-G"]
-    assert len(lwpr) == prof.folds == 2 and len({t["group"] for t in lwpr}) == 1
-    assert not any("group" in t for t in tasks if t["variant"][0] == "static")
-    pool = set(lwpr[0]["pool"][1])
-    res = execute(tasks, progress=False)
-    for t, r in zip(tasks, res, strict=True):
-        train = set(t["train"][0][1])
+    cells = plan_cells(exp, prof, paths, {}, tmp_path, 0)
+    lwpr = [c for c in cells if c.variant.name == "LWPR-G"]
+    assert len(lwpr) == prof.folds == 2 and len({c.group.name for c in lwpr if c.group}) == 1
+    assert not any(c.group for c in cells if c.variant.name == "static")
+    assert lwpr[0].group is not None
+    pool = set(lwpr[0].group.pool[1])
+    res = execute(cells, progress=False)
+    for c, r in zip(cells, res, strict=True):
+        train = set(c.train[0][1])
         assert r["error"] is None
-        if "group" in t:
-            assert train == pool - set(t["fold_members"])
-        assert r["n_train"] == len(train) and len(r["per_push"]) == len(t["test"][0][1])
+        if c.group is not None:
+            assert train == pool - set(c.group.members)
+        assert r["n_train"] == len(train) and len(r["per_push"]) == len(c.test[0][1])
         assert all(math.isfinite(p["e_av_norm"]) for p in r["per_push"])
     assert {r["fold"] for r in res if r["predictor"] == "LWPR-G"} == {0, 1}
 
@@ -185,19 +189,19 @@ def test_lwpr_folds_run_as_one_tree(tmp_path: Path, smoke_all: Path) -> None:
 def test_every_group_is_a_whole_partition_of_its_pool(tmp_path: Path) -> None:
     """R1's folds have uneven training sizes; each LWPR group must still hold all folds of its pool."""
     prof = profile("quick")
-    tasks = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
-    groups: dict[str, list[dict]] = {}
-    for t in tasks:
-        if "group" in t:
-            groups.setdefault(t["group"], []).append(t)
+    cells = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
+    groups: dict[str, list[Cell]] = {}
+    for c in cells:
+        if c.group is not None:
+            groups.setdefault(c.group.name, []).append(c)
     assert len(groups) == 3 * 4  # three LWPR variants x four MIT objects
     for members in groups.values():
-        pool = members[0]["pool"][1]
-        held = sorted(i for t in members for i in t["fold_members"])
+        pool = members[0].group.pool[1]  # type: ignore[union-attr]
+        held = sorted(i for c in members for i in c.group.members)  # type: ignore[union-attr]
         assert held == sorted(pool)
-        assert [t["fold"] for t in members] == list(range(len(members)))
+        assert [c.fold for c in members] == list(range(len(members)))
     # the case that needs it: folds of one pool with different training sizes
-    assert any(len({len(t["train"][0][1]) for t in m}) > 1 for m in groups.values())
+    assert any(len({len(c.train[0][1]) for c in m}) > 1 for m in groups.values())
 
 
 def test_a_and_s1_share_their_lwpr_fits(tmp_path: Path, smoke_all: Path) -> None:
@@ -216,17 +220,15 @@ def test_a_and_s1_share_their_lwpr_fits(tmp_path: Path, smoke_all: Path) -> None
         (tmp_path / name).mkdir()
         (plans[name],) = plan_cells(exp, prof, paths, {}, tmp_path / name, 0)
     a, s1 = plans["A"], plans["S1"]
-    assert a["model_file"] == s1["model_file"]
-    model_file = Path(a["model_file"])
+    assert a.model_file is not None and a.model_file == s1.model_file
+    model_file = a.model_file
     assert not model_file.exists()
     run_cell(a)
     assert model_file.exists()
     stamp = model_file.stat().st_mtime_ns
     reused = run_cell(s1)
     assert model_file.stat().st_mtime_ns == stamp  # loaded, not refitted
-    fresh_task = {k: v for k, v in s1.items() if k != "model_file"}
-    fresh_task["out"] = str(tmp_path / "fresh.json")
-    fresh = run_cell(fresh_task)
+    fresh = run_cell(replace(s1, model_file=None, cells_dir=tmp_path, stem="fresh"))
     assert reused["error"] is None and reused["per_push"] == fresh["per_push"]
 
 
@@ -277,28 +279,201 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
     assert "KDEF-GA quat LB+C" in {v.label for v in exp.variants}
     eps = load(SHIPPED_MIT)
     shapes = sorted({e.object_id for e in eps})
-    tasks = plan_cells(exp, prof, {}, {}, tmp_path, 0)
-    assert len(tasks) == len(shapes) * len(exp.variants)
-    assert not any("group" in t for t in tasks)  # LWPR fits each held-out shape's model on its own
-    for t in tasks:
-        ((path, train),) = t["train"]
-        ((_p, test),) = t["test"]
-        shape = t["held_out"]
-        assert shapes[t["fold"]] == shape and path == str(SHIPPED_MIT)
+    cells = plan_cells(exp, prof, {}, {}, tmp_path, 0)
+    assert len(cells) == len(shapes) * len(exp.variants)
+    assert not any(c.group for c in cells)  # LWPR fits each held-out shape's model on its own
+    for c in cells:
+        ((path, train),) = c.train
+        ((_p, test),) = c.test
+        shape = c.held_out
+        assert shapes[c.fold] == shape and path == str(SHIPPED_MIT)
         assert sorted(train) == [i for i, e in enumerate(eps) if e.object_id != shape]
         mine = [i for i, e in enumerate(eps) if e.object_id == shape]
-        assert test == mine[: prof.test_per_fold * prof.folds] and len(test) == min(len(mine), 10)
-        assert t["size"] == len(train)
-        if t["variant"][0] == "KDEF-GA" and t["variant"][2:] == ["learned"]:
+        assert list(test) == mine[: prof.test_per_fold * prof.folds] and len(test) == min(len(mine), 10)
+        assert c.size == len(train)
+        if c.variant.label == "KDEF-GA quat LB+C":
             # no train_key on real data: the fit chooses its own bandwidths within the budget
-            assert t["settings"]["bandwidths"] == "learned" and "bandwidth_scales" not in t["settings"]
-            assert t["settings"]["selection_budget"] == prof.selection_budget
+            assert c.settings["bandwidths"] == "learned" and "bandwidth_scales" not in c.settings
+            assert c.settings["selection_budget"] == prof.selection_budget
         # the MIT pusher (a 4.7 mm rod), not the rig's 15 mm finger the learners default to
         # (physics takes the radius from the pushes' params, tested in rig_sim)
-        expected = None if t["variant"][0] in ("static", "physics") else 0.0047
-        assert t["settings"].get("finger_radius") == expected, t["variant"]
-    assert len({t["out"] for t in tasks}) == len(tasks)
+        expected = None if c.variant.name in ("static", "physics") else 0.0047
+        assert c.settings.get("finger_radius") == expected, c.variant
+    assert len({c.out for c in cells}) == len(cells)
     r1 = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
     # physics has no finger_radius setting: its replay takes the radius from the pushes' params (tested in rig_sim)
-    assert {t["settings"].get("finger_radius") for t in r1 if t["variant"][0] not in ("static", "physics")} == {0.0047}
-    assert any(t["variant"][0] == "physics" for t in r1)
+    assert {c.settings.get("finger_radius") for c in r1 if c.variant.name not in ("static", "physics")} == {0.0047}
+    assert any(c.variant.name == "physics" for c in r1)
+
+
+# -- cells: ids kept from the task dicts of the old runner ----------------------------------------
+def _legacy_cell_id(task: dict[str, Any]) -> str:
+    """A cell's id as the runner computed it from its task dict, before :class:`Cell` existed."""
+    text = json.dumps(
+        {k: task[k] for k in ("experiment", "variant", "size", "fold", "settings", "train", "test")},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _legacy_task(c: Cell) -> dict[str, Any]:
+    """The task dict the old runner planned for the cell ``c`` (variant as a list, pushes as lists)."""
+    return {"experiment": c.experiment, "variant": c.variant.key(), "size": c.size, "fold": c.fold,
+            "settings": c.settings, "train": [(p, list(i)) for p, i in c.train],
+            "test": [(p, list(i)) for p, i in c.test]}
+
+
+def test_cell_ids_are_those_of_the_old_task_dicts(tmp_path: Path) -> None:
+    """The result files of a run started by the old runner (``cells/<stem>-<id>.json``) are found
+    again: the ids below were computed by the old dict-based ``runner.cell_id`` for the same cells."""
+    from pushpredict.experiments.cells import ref
+    from pushpredict.experiments.spec import Variant
+
+    learned = Cell(
+        experiment="L2", variant=Variant("KDEF-GA", "quat", "learned"), size=4, fold=1,
+        settings={"param": "quat", "m_max": 20, "bandwidths": "learned", "contact_constraint": True,
+                  "selection_budget": 5.0, "bandwidth_scales": [1.0, 1.5]},
+        train=(ref("cache/box.mcap", [0, 1, 2, 3]),), test=(ref("cache/box.mcap", [4]),), seed=1004,
+        cells_dir=tmp_path, stem="L2-KDEF-GA_quat_LB+C-n4-f1",
+    )
+    physics = Cell(
+        experiment="R1", variant=Variant("physics"), size=12, fold=0,
+        settings={"grid": "smoke", "finger_radius": 0.0047},
+        train=(ref("bags/mit.mcap", [1, 2, 5]),), test=(ref("bags/mit.mcap", [0]),), seed=12,
+        cells_dir=tmp_path, stem="R1-physics-n12-f0", held_out="x",
+    )
+    assert learned.id == "2593ddf5ffa7b20a"
+    assert physics.id == "794824f087ae6821"
+    assert learned.out == tmp_path / "L2-KDEF-GA_quat_LB+C-n4-f1-2593ddf5ffa7b20a.json"
+    # what is not part of the id does not change it
+    assert replace(physics, seed=99, held_out=None, keep_prediction=True).id == physics.id
+    assert replace(physics, settings={"grid": "quick", "finger_radius": 0.0047}).id != physics.id
+
+
+def _fake_selection(exps: list[Any]) -> dict[str, Any]:
+    sel: dict[str, Any] = {}
+    for e in exps:
+        for v in e.variants:
+            if v.family == "kernel" and v.mode == "paper":
+                sel[v.label] = {"H": 0.5}
+            elif v.family == "lwpr":
+                sel[v.label] = {"init_D": 0.1}
+            if v.mode == "learned" and e.train_key:
+                sel[f"{v.label}@{e.train_key}"] = [1.0, 1.5, 2.0]
+    return sel
+
+
+@pytest.mark.parametrize("name", ["L2", "A", "S2", "S3", "R1", "R2"])
+def test_planned_cells_have_the_ids_and_files_of_the_old_task_dicts(name: str, tmp_path: Path) -> None:
+    """Every cell the runner plans (smoke profile; nothing runs) has the id the old task dict of the
+    same cell had, and its file is named as before (experiment, label, size, fold, id)."""
+    from pushpredict.experiments.runner import dataset_path
+
+    prof = profile("smoke")
+    exp = build(name, prof)
+    paths = {s: dataset_path(s, tmp_path / "cache") for s in (*exp.pool, *exp.train, *exp.test)}
+    cells = plan_cells(exp, prof, paths, _fake_selection([exp]), tmp_path / "cells", 0)
+    assert cells
+    for c in cells:
+        old_id = _legacy_cell_id(_legacy_task(c))
+        label = c.variant.label.replace(" ", "_")
+        assert c.id == old_id
+        assert c.out == tmp_path / "cells" / f"{name}-{label}-n{c.size}-f{c.fold}-{old_id}.json"
+    assert len({c.out for c in cells}) == len(cells)
+
+
+def test_selection_cells_have_the_ids_of_the_old_task_dicts(tmp_path: Path) -> None:
+    from pushpredict.experiments.selection import selection_cells, selection_grids
+    from pushpredict.experiments.spec import generalisation_variants
+
+    prof = profile("quick")
+    variants = generalisation_variants()
+    grids = selection_grids(variants, prof)
+    # the paper's kernel variants choose H, the LWPR ones init_D; the LB+C ones and baselines nothing
+    assert {lb: k for lb, (k, _g) in grids.items()} == {
+        **{v.label: "H" for v in variants if v.name.startswith("KDE") and v.mode == "paper"},
+        **{v.label: "init_D" for v in variants if v.name.startswith("LWPR")},
+    }
+    searched = [v for v in variants if v.label in grids]
+    planned = selection_cells(searched, grids, prof, "cache/box.mcap", tmp_path, 0)
+    assert len(planned) == sum(len(grids[v.label][1]) for v in searched)
+    for label, key, value, c in planned:
+        assert c.experiment == "select" and c.settings[key] == value and c.variant.label == label
+        tag = "H" if key == "H" else "D"
+        assert c.out.name == f"select-{label.replace(' ', '_')}-{tag}{value}-{_legacy_cell_id(_legacy_task(c))}.json"
+
+
+# -- settings: each family gets what it accepts, typos are refused --------------------------------
+@pytest.mark.parametrize("name", ["smoke", "quick", "full"])
+def test_every_variant_gets_only_settings_its_predictor_has(name: str) -> None:
+    from pushpredict.experiments.settings import make, variant_settings
+    from pushpredict.experiments.spec import HYBRID_VARIANTS, generalisation_variants, table_variants
+
+    prof = profile(name)
+    for v in {*table_variants(), *generalisation_variants(), *HYBRID_VARIANTS}:
+        sel = {f"{v.label}@box-forward": [1.0, 2.0, 3.0]}
+        s = variant_settings(v, prof, sel, "box-forward")
+        model = make(v, s)  # every setting given is one of the predictor's (make_predictor refuses others)
+        got = model.get_settings()
+        assert all(got[k] == val for k, val in s.items()), v.label
+        family = v.family
+        if family == "engine":
+            assert s == prof.physics_settings
+        elif family == "baseline":
+            assert s == {}
+        elif family == "lwpr":
+            assert s == {"param": v.param, **prof.lwpr_settings}
+        else:  # kernel and hybrid: the kernel settings; the hybrid also the engine's
+            assert set(prof.kde_settings) <= set(s)
+            if family == "hybrid":
+                assert set(prof.physics_settings) <= set(s)
+            else:
+                assert "grid" not in s
+            learned = family == "hybrid" or v.mode == "learned"
+            assert s["bandwidths"] == ("learned" if learned else "rule-of-thumb")
+            assert ("bandwidth_scales" in s) == learned
+
+
+def test_make_refuses_a_setting_the_predictor_does_not_have() -> None:
+    from pushpredict.experiments.settings import make
+    from pushpredict.experiments.spec import Variant
+
+    with pytest.raises(ValidationError, match=r"KDEF-GA: unknown setting\(s\) \['init_D'\]"):
+        make(Variant("KDEF-GA", "quat"), {"param": "quat", "init_D": 0.1})
+    with pytest.raises(ValidationError, match=r"physics: unknown setting\(s\) \['m_max'\]"):
+        make(Variant("physics"), {"grid": "smoke", "m_max": 20})
+
+
+def test_a_typo_in_a_profile_is_refused_when_the_profile_is_built() -> None:
+    smoke = profile("smoke")
+    with pytest.raises(ValidationError, match=r"profile smoke: kde_settings .*unknown setting 'm_maxx'"):
+        replace(smoke, kde_settings={"m_maxx": 20})
+    with pytest.raises(ValidationError, match=r"lwpr_settings .*unknown setting 'H' \(not a setting of LWPR-G"):
+        replace(smoke, lwpr_settings={"H": 0.5})
+    # the physics settings go to the hybrid too: one only the physics predictor has is refused
+    with pytest.raises(ValidationError, match=r"physics_settings \(for the engine and hybrid predictors\): "
+                                              r"unknown setting 'rate_hz' \(not a setting of HYBRID-KDEF-GA\)"):
+        replace(smoke, physics_settings={"grid": "smoke", "rate_hz": 240.0})
+    assert replace(smoke, lwpr_settings={"init_D": 0.1}).lwpr_settings == {"init_D": 0.1}
+
+
+def test_settings_and_selection_follow_the_family_not_the_name(renamed_predictors: None) -> None:
+    """A kernel learner and a hybrid whose names start with neither ``KDE`` nor ``HYBRID-``."""
+    from pushpredict.experiments.report import info_level
+    from pushpredict.experiments.selection import selection_grids
+    from pushpredict.experiments.settings import make, variant_settings
+    from pushpredict.experiments.spec import Variant
+
+    prof = profile("quick")
+    smooth, resid = Variant("SMOOTH-GA", "quat"), Variant("RESID-GA", "quat", "learned")
+    assert (smooth.family, resid.family) == ("kernel", "hybrid")
+    s = variant_settings(smooth, prof, {}, None)
+    assert s == {"param": "quat", **prof.kde_settings, "bandwidths": "rule-of-thumb", "contact_constraint": False}
+    h = variant_settings(resid, prof, {}, None)
+    assert h == {"param": "quat", **prof.kde_settings, **prof.physics_settings, "bandwidths": "learned",
+                 "contact_constraint": True, "selection_budget": prof.selection_budget}
+    make(resid, h)
+    assert selection_grids([smooth, resid], prof) == {"SMOOTH-GA quat": ("H", prof.h_grid)}
+    assert info_level("SMOOTH-GA quat") == ("SMOOTH", "GA") and info_level("RESID-GA quat LB+C") is None
+    assert info_level("KDEF-GAE vmf") == ("KDEF", "GAE") and info_level("physics") is None

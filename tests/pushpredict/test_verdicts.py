@@ -203,3 +203,16 @@ def test_held_out_verdict_compares_with_static_and_with_physics_tuned_on_the_oth
     assert v["wins"] == 2 and v["supported"]  # 2 of 3 shapes: all but one
     assert v["physics_wins"] == 1 and v["physics_losses"] == 1
     assert "against physics tuned on the other shapes: better on 1, worse on 1" in markdown({"R2": v})
+
+
+def test_learners_and_hybrids_are_told_by_family_not_name(renamed_predictors: None) -> None:
+    """``SMOOTH-GA`` is a kernel learner and ``RESID-GA`` a hybrid (tests/pushpredict/conftest.py):
+    the best learner and the best hybrid are picked by the predictors' families."""
+    from pushpredict.experiments.verdicts import best_learner
+
+    rows = [{"label": lb, "size": 10, "E_av_norm": e} for lb, e in
+            (("SMOOTH-GA quat", 0.3), ("RESID-GA quat LB+C", 0.2), ("static", 0.1), ("physics", 0.15),
+             ("LWPR-G euler", 0.4))]
+    assert best_learner(rows, 10) == "SMOOTH-GA quat"
+    assert best_learner(rows, 10, hybrid=True) == "RESID-GA quat LB+C"
+    assert best_learner(rows[2:], 10) == "LWPR-G euler" and best_learner(rows[2:], 10, hybrid=True) is None
