@@ -44,7 +44,7 @@ from std_srvs.srv import Trigger
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.push import STILL_S
 from pushpredict_ros import common as C
-from pushpredict_ros.backends import make_backend
+from pushpredict_ros.backends import backend_settings, make_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Sample, parse_vector
 from pushpredict_ros.conversions import pose_stamped, sec_to_stamp
 from pushpredict_ros.params import (
@@ -151,6 +151,29 @@ class ArmDriverConfig(NodeConfig):
             max_joint_speed=self.max_joint_speed,
         ).check()
 
+    def backend_settings(self) -> dict[str, Any]:
+        """The settings of backend ``backend`` from these parameters.
+
+        The parameters serve every backend (their descriptions say which: ``fake backend: ...``,
+        ``katana backend: ...``); the backend gets those of them its constructor has settings for
+        (:func:`~pushpredict_ros.backends.backend_settings`), so :func:`make_backend`, which
+        refuses any other, sees none it does not have.
+        """
+        offered: dict[str, Any] = {
+            "object_id": self.object_id,
+            "mode": self.mode,
+            "speed": self.speed,
+            "sample_hz": self.sample_rate,
+            "seed": self.seed,
+            "world_path": self.world,
+            "camera_hz": self.camera_rate,
+            "tip_orientation": self.tip_orientation,
+            "limits": self.limits(),
+            **self.katana_settings(),
+        }
+        accepted = set(backend_settings(self.backend))
+        return {k: v for k, v in offered.items() if k in accepted}
+
     def katana_settings(self) -> dict[str, Any]:
         """Settings of the katana backend given as parameters (unset ones keep its defaults)."""
         out: dict[str, Any] = {}
@@ -175,19 +198,13 @@ class ArmDriver(Node):
         self.config = declare_config(self, ArmDriverConfig)
         cfg = self.config
         if backend is None:
-            backend = make_backend(
-                cfg.backend,
-                object_id=cfg.object_id,
-                mode=cfg.mode,
-                speed=cfg.speed,
-                sample_hz=cfg.sample_rate,
-                seed=cfg.seed,
-                world_path=cfg.world,
-                camera_hz=cfg.camera_rate,
-                tip_orientation=cfg.tip_orientation,
-                limits=cfg.limits(),
-                **cfg.katana_settings(),
-            )
+            settings = cfg.backend_settings()
+            unused = sorted(set(cfg.katana_settings()) - set(settings))
+            if unused:
+                self.get_logger().warning(
+                    f"backend {cfg.backend!r} has no setting(s) {unused}: their katana_* parameters are not used"
+                )
+            backend = make_backend(cfg.backend, **settings)
         else:
             cfg = self._adopt_speed(backend, cfg)
         self.backend = backend

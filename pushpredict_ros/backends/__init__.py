@@ -56,10 +56,28 @@ def backend_class(name: str) -> type[ArmBackend]:
     return cls
 
 
-def make_backend(name: str, **settings: Any) -> ArmBackend:
-    """Construct backend ``name`` with keyword settings (those its constructor accepts)."""
+def backend_settings(name: str) -> list[str]:
+    """The names of the keyword settings of backend ``name``'s constructor."""
     import inspect
 
+    params = inspect.signature(backend_class(name).__init__).parameters.values()
+    return [p.name for p in params if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+
+
+def make_backend(name: str, **settings: Any) -> ArmBackend:
+    """Construct backend ``name`` with keyword settings.
+
+    Raises
+    ------
+    ValidationError
+        If the backend is unknown (:func:`backend_class`) or a setting is not one of its
+        constructor's (:func:`backend_settings`), naming the unknown settings.
+    """
     cls = backend_class(name)
-    accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
-    return cls(**{k: v for k, v in settings.items() if k in accepted})
+    accepted = backend_settings(name)
+    unknown = sorted(set(settings) - set(accepted))
+    if unknown:
+        raise ValidationError(
+            f"backend '{name}': unknown setting(s) {unknown} (its settings: {', '.join(accepted)})"
+        )
+    return cls(**settings)

@@ -267,8 +267,10 @@ def test_settings_from_the_environment_and_their_errors() -> None:
         KatanaArmBackend(base_xyz=[0.0, 0.0], env={})
     # the registry and the arm driver's keyword settings
     assert backend_class("katana") is KatanaArmBackend
-    made = make_backend("katana", object_id="box", speed=1.0, sample_hz=20.0, limits=Limits())
+    made = make_backend("katana", sample_hz=20.0, limits=Limits(), env={})
     assert isinstance(made, KatanaArmBackend) and made.sample_hz == 20.0
+    with pytest.raises(ValidationError, match=r"backend 'katana': unknown setting\(s\) \['object_id', 'speed'\]"):
+        make_backend("katana", object_id="box", speed=1.0, sample_hz=20.0, env={})
 
 
 def test_line_knots_profile() -> None:
@@ -301,6 +303,35 @@ def test_launch_configs_select_the_katana_backend() -> None:
 
 
 # -- through the arm_driver node and its ExecutePush action ----------------------------------
+def test_arm_driver_makes_the_katana_backend_from_its_parameters(rclpy_context: Context) -> None:
+    """``backend: katana`` and the katana_* parameters: the driver passes the backend only the
+    settings it has (none of the fake backend's, which make_backend would refuse)."""
+    emu = KatanaEmulator(initial_counts=counts_at(START))
+    host, port = emu.serve_tcp()
+    driver = None
+    try:
+        driver = ArmDriver(
+            context=rclpy_context,
+            parameter_overrides=[
+                Parameter("backend", value="katana"),
+                Parameter("katana_url", value=f"tcp://{host}:{port}"),
+                Parameter("katana_pitch", value=PITCH),
+                Parameter("katana_reply_timeout", value=2.0),
+                Parameter("sample_rate", value=25.0),
+                Parameter("max_speed", value=0.05),
+            ],
+        )
+        b = driver.backend
+        assert isinstance(b, KatanaArmBackend)
+        assert (b.url, b.pitch, b.sample_hz, b.limits.max_speed) == (f"tcp://{host}:{port}", PITCH, 25.0, 0.05)
+        np.testing.assert_allclose(b.tip_pose()[0], START, atol=1e-3)  # connected to the emulator
+    finally:
+        if driver is not None:
+            driver.close()
+            driver.destroy_node()
+        emu.close()
+
+
 @pytest.fixture
 def driver_for(rclpy_context: Context) -> Iterator[Callable[[KatanaArmBackend], SuiteClient]]:
     started: list[tuple[ArmDriver, MultiThreadedExecutor, SuiteClient]] = []

@@ -161,8 +161,36 @@ def test_backend_registry() -> None:
     with pytest.raises(ValidationError, match=r"target must be 'package\.module:Class'"):
         register_backend("x", "nocolon")
     register_backend("sim", "pushpredict_ros.backends.fake:FakeBackend")
-    b = make_backend("sim", speed=0.0, unrelated_setting=1)
+    b = make_backend("sim", speed=0.0, mode="finger")
     assert isinstance(b, FakeBackend) and b.speed == 0.0
+    # a setting the backend does not have (a typo, another backend's) is refused, not dropped
+    with pytest.raises(ValidationError, match=r"backend 'sim': unknown setting\(s\) \['sped', 'url'\] "
+                                              r"\(its settings: object_id, mode, speed"):
+        make_backend("sim", sped=0.0, url="tcp://127.0.0.1:1", mode="finger")
+
+
+def test_arm_driver_gives_its_backend_its_settings_from_the_parameters(rclpy_context: Context) -> None:
+    """Without a backend object the driver makes the ``backend`` parameter's backend, passing
+    it the parameters it has settings for (make_backend refuses any other)."""
+    driver = ArmDriver(
+        context=rclpy_context,
+        parameter_overrides=[
+            Parameter("backend", value="fake"),
+            Parameter("mode", value="finger"),
+            Parameter("speed", value=0.0),
+            Parameter("seed", value=7),
+            Parameter("sample_rate", value=20.0),
+            Parameter("max_speed", value=0.1),
+            Parameter("katana_url", value="tcp://127.0.0.1:1"),  # not the fake backend's: unused
+        ],
+    )
+    try:
+        b = driver.backend
+        assert isinstance(b, FakeBackend)
+        assert (b.mode, b.speed, b.seed, b.sample_hz, b.limits.max_speed) == ("finger", 0.0, 7, 20.0, 0.1)
+    finally:
+        driver.close()
+        driver.destroy_node()
 
 
 def test_fake_line_is_followed_paced_and_stoppable() -> None:
