@@ -235,6 +235,8 @@ def write_all(
         if exp.leave_one_shape_out:
             md.append(_held_out_section(exp, rows, results[exp.name]))
             rows = [r for r in rows if r["held_out"] == "all"]  # the plots pool the held-out shapes
+        elif exp.real:
+            md.append(per_shape_table(results[exp.name]))
         for measure, title in (("E_av_norm", "normalised average error"), ("E_f_norm", "normalised final error")):
             table = (
                 size_table(exp, rows, measure)
@@ -263,6 +265,29 @@ def write_all(
     write_text(out / "tables.md", "".join(md))
     write_json(out / "manifest.json", manifest)
     return summary
+
+
+def per_shape_table(cells: Sequence[Mapping[str, Any]]) -> str:
+    """R1: every variant's E_av^norm (mean ± standard error over pushes) on each real shape's pushes,
+    from the cells' per-push errors and ``objects`` (the test pushes' object ids); empty without them."""
+    by: dict[str, dict[str, list[float]]] = {}
+    shapes: set[str] = set()
+    for c in cells:
+        objs = c.get("objects")
+        if not objs or c.get("error") or len(objs) != len(c["per_push"]):
+            continue
+        for obj, p in zip(objs, c["per_push"], strict=True):
+            by.setdefault(c["label"], {}).setdefault(obj, []).append(float(p["e_av_norm"]))
+            shapes.add(obj)
+    if not by:
+        return ""
+    cols = sorted(shapes)
+    lines = ["\n**per shape** (E_av^norm, mean ± standard error over each shape's test pushes)\n\n",
+             "| Predictor | " + " | ".join(cols) + " |\n", "|---|" + "---|" * len(cols) + "\n"]
+    for label in sorted(by, key=lambda lb: mean_se([x for v in by[lb].values() for x in v])[0]):
+        vals = [fmt(*mean_se(by[label].get(s, []))[:2]) if by[label].get(s) else "-" for s in cols]
+        lines.append(f"| {label} | " + " | ".join(vals) + " |\n")
+    return "".join(lines)
 
 
 def _held_out_section(exp: Experiment, rows: Sequence[Mapping[str, Any]], cells: Sequence[Mapping[str, Any]]) -> str:

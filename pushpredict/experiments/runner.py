@@ -58,6 +58,15 @@ def _split(n: int, folds: int, seed: int) -> list[np.ndarray]:
     return [np.sort(f) for f in np.array_split(perm, folds)]
 
 
+def with_objects(cells: Sequence[Cell], results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The results of real-data cells with ``objects``: the object id of each test push (in the
+    order of ``per_push``), for the per-shape tables of R1.  Simulated cells are returned as they are."""
+    for c, r in zip(cells, results, strict=True):
+        if any(Path(path).resolve() == SHIPPED_MIT.resolve() for path, _idx in c.test):
+            r["objects"] = [e.object_id for path, idx in c.test for e in (load(Path(path))[i] for i in idx)]
+    return results
+
+
 def plan_cells(
     exp: Experiment,
     prof: Profile,
@@ -258,7 +267,8 @@ def run(
     results: dict[str, list[dict[str, Any]]] = {}
     for e in exps:
         cells = plan_cells(e, prof, paths, selection, cells_dir, seed)
-        results[e.name] = execute(cells, jobs=jobs, scheduler=scheduler, progress=progress, desc=e.name)
+        results[e.name] = with_objects(cells, execute(cells, jobs=jobs, scheduler=scheduler, progress=progress,
+                                                      desc=e.name))
     manifest = {
         "experiments": list(names),
         "profile": asdict(prof),
@@ -327,7 +337,7 @@ def _report_only(
             log(f"[report] {name}: {missing} of {len(cells)} cells not finished; left out")
             unfinished.append(name)
             continue
-        results[name] = [read_cell(c.out) for c in cells]
+        results[name] = with_objects(cells, [read_cell(c.out) for c in cells])
         done.append(e)
     if not done:
         raise ValidationError(f"{out}: none of {', '.join(names)} is finished")

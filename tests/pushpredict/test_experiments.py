@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from pushpredict.experiments.runner import Cell, check_names, execute, plan_cells
@@ -477,3 +478,35 @@ def test_settings_and_selection_follow_the_family_not_the_name(renamed_predictor
     assert selection_grids([smooth, resid], prof) == {"SMOOTH-GA quat": ("H", prof.h_grid)}
     assert info_level("SMOOTH-GA quat") == ("SMOOTH", "GA") and info_level("RESID-GA quat LB+C") is None
     assert info_level("KDEF-GAE vmf") == ("KDEF", "GAE") and info_level("physics") is None
+
+
+def test_r1_results_carry_the_test_pushes_objects_and_a_per_shape_table(tmp_path: Path) -> None:
+    """R1's cells are annotated with each test push's object id (from the shipped MIT bag), and the
+    report's per-shape table averages each variant's pushes of each shape."""
+    from pushpredict.experiments.report import per_shape_table
+    from pushpredict.experiments.runner import SHIPPED_MIT, load, with_objects
+
+    prof = profile("quick")
+    cells = plan_cells(build("R1", prof), prof, {}, {}, tmp_path, 0)
+    eps = load(SHIPPED_MIT)
+    fake = [{"label": c.variant.label, "error": None,
+             "per_push": [{"e_av_norm": 0.1 * (k + 1)} for k, _ in enumerate(i for _p, idx in c.test for i in idx)]}
+            for c in cells]
+    out = with_objects(cells, fake)
+    for c, r in zip(cells, out, strict=True):
+        want = [eps[i].object_id for _p, idx in c.test for i in idx]
+        assert r["objects"] == want and len(want) == len(r["per_push"])
+    # every cell of one object holds only that object's pushes (per-shape cross-validation)
+    assert all(len(set(r["objects"])) == 1 for r in out)
+    table = per_shape_table(out)
+    shapes = sorted({e.object_id for e in eps})
+    assert table.count("\n| ") == 1 + len({c.variant.label for c in cells})  # header + one row per variant
+    header = next(line for line in table.splitlines() if line.startswith("| Predictor |"))
+    assert header.split(" | ")[1:] == [*shapes[:-1], f"{shapes[-1]} |"]
+    # the mean of one variant on one shape, computed directly
+    lab, shape = cells[0].variant.label, out[0]["objects"][0]
+    vals = [p["e_av_norm"] for r in out if r["label"] == lab for o, p in zip(r["objects"], r["per_push"], strict=True)
+            if o == shape]
+    row = next(line for line in table.splitlines() if line.startswith(f"| {lab} |"))
+    assert f"{np.mean(vals):.3f}±" in row.split(" | ")[1 + shapes.index(shape)]
+    assert per_shape_table([{**r, "objects": None} for r in out]) == ""  # simulated cells: no table
