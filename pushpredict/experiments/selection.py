@@ -9,7 +9,9 @@ for every experiment, as in the paper.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -139,12 +141,26 @@ def learned_bandwidths(
         spec = bandwidth_spec(key, prof, seed, engine)
         path = str(ensure_dataset(spec, cache, jobs=jobs, progress=progress))
         jobs_ += [(v, key, path) for v in learned]
-    out: dict[str, Any] = {}
+    found: dict[int, tuple[Any, Any]] = {}
     bar = tqdm(total=len(jobs_), desc="bandwidths", unit="fit", disable=not progress)
-    for v, key, path in jobs_:
-        model: Any = make(v, variant_settings(v, prof, {})).fit(load(path))
-        out[f"{v.label}@{key}"] = model.learned_scales()
-        out[f"{v.label}@{key}:selection"] = model.selection_
-        bar.update(1)
+    if jobs > 1 and len(jobs_) > 1:  # independent fits: one per worker process
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            futs = {pool.submit(_fit_bandwidths, v, prof, path): i for i, (v, _key, path) in enumerate(jobs_)}
+            for fut in as_completed(futs):
+                found[futs[fut]] = fut.result()
+                bar.update(1)
+    else:
+        for i, (v, _key, path) in enumerate(jobs_):
+            found[i] = _fit_bandwidths(v, prof, path)
+            bar.update(1)
     bar.close()
+    out: dict[str, Any] = {}
+    for i, (v, key, _path) in enumerate(jobs_):  # in plan order, whatever order the fits ended in
+        out[f"{v.label}@{key}"], out[f"{v.label}@{key}:selection"] = found[i]
     return out
+
+
+def _fit_bandwidths(v: Variant, prof: Profile, path: str) -> tuple[Any, Any]:
+    """One LB+C fit on a hold-out dataset: its bandwidth multipliers and the selection's record."""
+    model: Any = make(v, variant_settings(v, prof, {})).fit(load(path))
+    return model.learned_scales(), model.selection_

@@ -510,3 +510,19 @@ def test_r1_results_carry_the_test_pushes_objects_and_a_per_shape_table(tmp_path
     row = next(line for line in table.splitlines() if line.startswith(f"| {lab} |"))
     assert f"{np.mean(vals):.3f}±" in row.split(" | ")[1 + shapes.index(shape)]
     assert per_shape_table([{**r, "objects": None} for r in out]) == ""  # simulated cells: no table
+
+
+def test_bandwidth_fits_in_worker_processes_choose_what_one_process_chooses(tmp_path: Path) -> None:
+    """learned_bandwidths with two workers returns the same multipliers, in the same order, as one
+    process (the evaluation count bounds each selection; the time budget is set out of reach)."""
+    from pushpredict.experiments.selection import learned_bandwidths
+    from pushpredict.experiments.spec import LEARNED_VARIANTS
+
+    prof = replace(profile("smoke"), selection_budget=600.0)
+    exps = [build("L2", prof), build("L3", prof)]
+    one = learned_bandwidths(LEARNED_VARIANTS, exps, prof, tmp_path, jobs=1, seed=0, progress=False)
+    two = learned_bandwidths(LEARNED_VARIANTS, exps, prof, tmp_path, jobs=2, seed=0, progress=False)
+    assert list(one) == list(two) == [f"KDEF-GA quat LB+C@{k}{s}" for k in ("box-forward", "cylinder-forward")
+                                      for s in ("", ":selection")]
+    assert json.dumps({k: v for k, v in one.items() if not k.endswith(":selection")}, sort_keys=True) == json.dumps(
+        {k: v for k, v in two.items() if not k.endswith(":selection")}, sort_keys=True)
