@@ -58,6 +58,13 @@ Differences from the C library, all deliberate:
   (the library returns ``1e20``).
 * ``max_rfs`` (a cap on the RFs per output) is not in the library.
 
+Training engines: by default the per-sample updates run compiled with numba
+(:mod:`pushpredict_core.compiled_lwpr`, every setting: both kernels, diagonal
+and full metrics, meta learning on and off); ``model._engine = "numpy"``
+selects this module's numpy code, the reference. Both apply the same rules in
+the same order and give the same model to rounding (sums are accumulated in
+another order); ``tests/pushpredict_core/test_compiled_lwpr.py`` compares them.
+
 Frames and units: inputs and outputs are plain feature vectors; the model does
 not interpret them. ``norm_in`` / ``norm_out`` divide inputs and outputs
 before learning, as the library's ``norm_in`` / ``norm_out``.
@@ -80,6 +87,7 @@ FloatArray = NDArray[np.float64]
 _STATE_FORMAT = "pushpredict.lwpr"
 _STATE_VERSION = 2
 _KERNELS = ("gaussian", "bisquare")
+_ENGINES = ("compiled", "numpy")  # training engines (LWPR._engine)
 _ACTIVE_W = 0.001  # the library updates only RFs activated more than this
 
 # Per-RF float arrays of the pool, packed side by side in one 2-D block so that
@@ -601,9 +609,68 @@ class LWPR:
         return Xa, Ya
 
     # ------------------------------------------------------------- training
+    #: Training engine: "compiled" (default) runs the per-sample updates in numba
+    #: (pushpredict_core.compiled_lwpr), "numpy" is the reference implementation
+    #: (_update); both give the same model to rounding. Set on an instance
+    #: (``model._engine = "numpy"``) to select; ``_loop_rfs`` implies "numpy".
+    _engine: str = "compiled"
+
     def _train(self, X: FloatArray, Y: FloatArray) -> None:
+        if self._engine not in _ENGINES:
+            raise ValidationError(f"LWPR engine must be one of {_ENGINES}, got {self._engine!r}")
+        if self._engine == "compiled" and not self._loop_rfs:
+            self._train_compiled(X, Y)
+            return
         for x, y in zip(X, Y, strict=True):
             self._update(x, y)
+
+    def _train_compiled(self, X: FloatArray, Y: FloatArray) -> None:
+        """:meth:`_update` for every row of (X, Y), in numba (same rules and order)."""
+        from pushpredict_core import compiled_lwpr as cl
+
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        Xn = np.ascontiguousarray(X / self._norm_in)
+        Yn = np.ascontiguousarray(Y / self._norm_out)
+        d, n_out = self.n_in_, self.n_out_
+        settings = {
+            "w_gen": self._w_gen, "w_prune": self._w_prune, "meta_rate": self._meta_rate,
+            "penalty": self._penalty, "init_lambda": self._init_lambda,
+            "final_lambda": self._final_lambda, "tau_lambda": self._tau_lambda,
+            "add_threshold": self._add_threshold, "init_S2": self._init_S2,
+            "max_rfs": -1.0 if self.max_rfs is None else float(self.max_rfs),
+        }
+        par = np.array([settings[name] for name in cl.PARAMS], dtype=np.float64)
+        flag_values = {"diag_only": self.diag_only, "update_D": self.update_D, "meta": self.meta,
+                       "bisquare": self.kernel == "bisquare"}
+        flags = np.array([bool(flag_values[name]) for name in cl.FLAGS], dtype=np.int64)
+        init_D = np.ascontiguousarray(self._init_D, dtype=np.float64).ravel()
+        init_M = np.ascontiguousarray(self._init_M, dtype=np.float64).ravel()
+        init_alpha = np.ascontiguousarray(self._init_alpha, dtype=np.float64).ravel()
+        # updated in place by the kernel: fresh arrays, as the numpy path makes
+        self.mean_x_ = np.array(self.mean_x_, dtype=np.float64)
+        self.var_x_ = np.array(self.var_x_, dtype=np.float64)
+        n0 = self.n_data_
+        i, N = 0, len(X)
+        while i < N:
+            cap = self._blk.shape[0]
+            if cap - self._K < n_out:
+                self._alloc(max(2 * cap, self._K + n_out))
+                cap = self._blk.shape[0]
+            max_reg = int(self._n_reg[: self._K].max()) if self._K else 0
+            if max_reg >= self._R and self._R < d:
+                self._grow_projections(min(d, max_reg + 1))
+            offs = np.array([self._slots[name][0] for name in cl.FIELDS], dtype=np.int64)
+            i, K = cl.train(
+                X, Xn, Yn, i, n0, self._blk, self._cc, self._Mc.reshape(cap, -1), self._n_reg,
+                self._out, self._trust, self.n_pruned_, self.mean_x_, self.var_x_, self._K,
+                self._R, offs, par, flags, init_D, init_M, init_alpha,
+            )
+            self._K = int(K)
+            self.n_data_ = n0 + int(i)
+            self._out_idx = None
+        max_reg = int(self._n_reg[: self._K].max()) if self._K else 0
+        if max_reg >= self._R and self._R < d:
+            self._grow_projections(min(d, max_reg + 1))
 
     def _kernel(self, dist: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Activation and its first two derivatives w.r.t. the squared distance."""

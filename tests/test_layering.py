@@ -48,7 +48,10 @@ THIRD_PARTY: dict[str, frozenset[str] | None] = {
 
 #: Single modules allowed one more distribution: the core's compiled kernels use numba (the guide
 #: names it for hot loops); nothing else in the core may import it.
-MODULE_EXTRA: dict[str, frozenset[str]] = {"pushpredict_core.compiled": frozenset({"numba"})}
+MODULE_EXTRA: dict[str, frozenset[str]] = {
+    "pushpredict_core.compiled": frozenset({"numba"}),
+    "pushpredict_core.compiled_lwpr": frozenset({"numba"}),
+}
 
 #: Imports each package must never make, whatever the layers say.
 FORBIDDEN: dict[str, frozenset[str]] = {
