@@ -11,6 +11,13 @@ the same expressions as the numpy code, so that the two give the same model
 (sums over inputs and projections are accumulated in another order than
 numpy's ``einsum`` / ``sum``, which changes the last bits only).
 
+Where the numpy code evaluates the activation ``exp(-q/2)`` of every RF,
+this one evaluates it only for RFs that can be active (``q < 14``) or can be
+one of the two most activated of their output (see :func:`train`), and it
+computes the squared distances ``q`` of the diagonal metric input by input
+over transposed copies of the centres and metric factors; neither changes a
+result.
+
 It works in place on the model's packed RF block (one row per RF, the fields
 of ``pushpredict_core.lwpr._RF_FIELDS`` side by side, located by the column
 offsets ``offs`` in the order of :data:`FIELDS`) and the contiguous mirrors of
@@ -425,6 +432,20 @@ def _add_rf(blk: FloatArray, cc: FloatArray, Mc: FloatArray, n_reg: IntArray,
 
 
 @_jit
+def _top2(k: int, o: int, wk: float, w1: FloatArray, i1: IntArray, w2: FloatArray,
+          i2: IntArray) -> None:
+    """Running two largest activations of output ``o`` (first index wins ties, as np.argmax)."""
+    if wk > w1[o]:
+        w2[o] = w1[o]
+        i2[o] = i1[o]
+        w1[o] = wk
+        i1[o] = k
+    elif wk > w2[o]:
+        w2[o] = wk
+        i2[o] = k
+
+
+@_jit
 def _trace_D(row: FloatArray, offs: IntArray, d: int, diag: bool) -> float:
     oD = offs[_D]
     acc = 0.0
@@ -458,12 +479,24 @@ def train(X: FloatArray, Xn: FloatArray, Yn: FloatArray, i0: int, n0: int, blk: 
     w_prune = par[_P_WPRUNE]
     max_rfs = par[_P_MAXRFS]
     w_all = np.empty(cap)
+    dist_all = np.empty(cap)
+    # transposed copies of the diagonal metric factors and centres, (n_in, cap)
+    McT = np.empty((d, cap)) if diag else np.empty((0, 0))
+    ccT = np.empty((d, cap)) if diag else np.empty((0, 0))
+    if diag:
+        for k in range(K):
+            for a in range(d):
+                McT[a, k] = Mc[k, a]
+                ccT[a, k] = cc[k, a]
     dq_all = np.empty(cap)
     ddq_all = np.empty(cap)
     Mdx = np.empty(d)
     dx = np.empty(d)
     ws = np.empty(6 * d + 2 * d * R + 3 * msz + 10 * R + 16)
     w1 = np.empty(n_out)
+    dmin1 = np.empty(n_out)
+    dmin2 = np.empty(n_out)
+    lim = np.empty(n_out)
     w2 = np.empty(n_out)
     i1 = np.empty(n_out, dtype=np.int64)
     i2 = np.empty(n_out, dtype=np.int64)
@@ -491,43 +524,71 @@ def train(X: FloatArray, Xn: FloatArray, Yn: FloatArray, i0: int, n0: int, blk: 
             i1[o] = -1
             i2[o] = -1
             cnt[o] = 0
-        for k in range(K):
-            dist = 0.0
-            if diag:
-                for a in range(d):
-                    t = Mc[k, a] * (xn[a] - cc[k, a])
-                    dist += t * t
-            else:
+        if diag:
+            # |M (x - c)|^2 input by input over all RFs (vectorisable; each RF's sum in input order)
+            for k in range(K):
+                dist_all[k] = 0.0
+            for a in range(d):
+                xa = xn[a]
+                m_a = McT[a]
+                c_a = ccT[a]
+                for k in range(K):
+                    t = m_a[k] * (xa - c_a[k])
+                    dist_all[k] += t * t
+        else:
+            for k in range(K):
+                dist = 0.0
                 for a in range(d):
                     t = 0.0
                     for b in range(d):
                         t += Mc[k, a * d + b] * (xn[b] - cc[k, b])
                     dist += t * t
-            if bisquare:
-                t = 1.0 - 0.25 * dist
+                dist_all[k] = dist
+        if bisquare:
+            for k in range(K):
+                t = 1.0 - 0.25 * dist_all[k]
                 if t > 0.0:
-                    wk = t * t
+                    w_all[k] = t * t
                     dq_all[k] = -0.5 * t
                     ddq_all[k] = 0.125
                 else:
-                    wk = 0.0
+                    w_all[k] = 0.0
                     dq_all[k] = 0.0
                     ddq_all[k] = 0.0
-            else:
-                wk = math.exp(-0.5 * dist)
-                dq_all[k] = -0.5 * wk
-                ddq_all[k] = 0.25 * wk
-            w_all[k] = wk
-            o = out[k]
-            cnt[o] += 1
-            if wk > w1[o]:
-                w2[o] = w1[o]
-                i2[o] = i1[o]
-                w1[o] = wk
-                i1[o] = k
-            elif wk > w2[o]:
-                w2[o] = wk
-                i2[o] = k
+            for k in range(K):
+                _top2(k, out[k], w_all[k], w1, i1, w2, i2)
+                cnt[out[k]] += 1
+        else:
+            # exp only where it can matter: RFs that may be active (dist < 14; w < 0.001
+            # beyond) and candidates for the two most activated of their output (dist up to
+            # the output's second smallest plus a margin far wider than the rounding of w,
+            # so ties of w are resolved by index as np.argmax does); every other RF is
+            # inactive and less activated than its output's top two
+            for o in range(n_out):
+                dmin1[o] = np.inf
+                dmin2[o] = np.inf
+            for k in range(K):
+                o = out[k]
+                cnt[o] += 1
+                dk = dist_all[k]
+                if dk < dmin1[o]:
+                    dmin2[o] = dmin1[o]
+                    dmin1[o] = dk
+                elif dk < dmin2[o]:
+                    dmin2[o] = dk
+            for o in range(n_out):
+                lim[o] = max(14.0, dmin2[o] * (1.0 + 1e-9) + 1e-12) if dmin2[o] < 1000.0 else np.inf
+            for k in range(K):
+                dk = dist_all[k]
+                o = out[k]
+                if dk < lim[o]:
+                    wk = math.exp(-0.5 * dk)
+                    w_all[k] = wk
+                    dq_all[k] = -0.5 * wk
+                    ddq_all[k] = 0.25 * wk
+                    _top2(k, o, wk, w1, i1, w2, i2)
+                else:
+                    w_all[k] = 0.0
         for o in range(n_out):
             if cnt[o] == 0:
                 w1[o] = 0.0
@@ -560,6 +621,9 @@ def train(X: FloatArray, Xn: FloatArray, Yn: FloatArray, i0: int, n0: int, blk: 
                 oM = offs[_M]
                 for a in range(msz):
                     Mc[k, a] = row[oM + a]
+                if diag:
+                    for a in range(d):
+                        McT[a, k] = row[oM + a]
                 if nr >= R and R < d:
                     grow = True
 
@@ -586,6 +650,10 @@ def train(X: FloatArray, Xn: FloatArray, Yn: FloatArray, i0: int, n0: int, blk: 
             o = add_o[a]
             nr = _add_rf(blk, cc, Mc, n_reg, out, trust, offs, K, add_t[a], o, xn, yn[o], d, R,
                          diag, par, init_D, init_M, init_alpha)
+            if diag:
+                for b in range(d):
+                    McT[b, K] = Mc[K, b]
+                    ccT[b, K] = cc[K, b]
             K += 1
             if nr >= R and R < d:
                 grow = True
@@ -609,6 +677,10 @@ def train(X: FloatArray, Xn: FloatArray, Yn: FloatArray, i0: int, n0: int, blk: 
                     cc[p, b] = cc[last, b]
                 for b in range(msz):
                     Mc[p, b] = Mc[last, b]
+                if diag:
+                    for b in range(d):
+                        McT[b, p] = McT[b, last]
+                        ccT[b, p] = ccT[b, last]
             K = last
         i += 1
         if grow:

@@ -181,6 +181,20 @@ def test_add_prune_and_new_projections(case: str) -> None:
     assert_same_model(ref, fast, X[:200])
 
 
+def test_tied_activations_pick_the_first_rf() -> None:
+    """A sample exactly between two RFs activates both equally: the first one is the
+    template of the new RF (np.argmax's tie rule), in both engines."""
+    X = np.array([-0.5, 0.5] * 5 + [0.0] + [-0.05, 0.05] * 3)[:, None]
+    y = X[:, 0] + 1.0  # the two RFs' beta0 differ, so the template shows in the new RF
+    kw = dict(init_D=20.0, w_gen=0.2, update_D=False)
+    ref = _make("numpy", **kw).partial_fit(X[:1], y[:1])
+    templates = _record_adds(ref)
+    ref.partial_fit(X[1:], y[1:])
+    fast = _make("compiled", **kw).partial_fit(X[:1], y[:1]).partial_fit(X[1:], y[1:])
+    assert templates == [-1, 0]
+    assert_same_model(ref, fast, np.linspace(-1, 1, 41)[:, None])
+
+
 @pytest.mark.parametrize(
     "kw",
     [
