@@ -753,11 +753,11 @@ class LWPR:
             "penalty": self._penalty, "init_lambda": self._init_lambda,
             "final_lambda": self._final_lambda, "tau_lambda": self._tau_lambda,
             "add_threshold": self._add_threshold, "init_S2": self._init_S2,
-            "max_rfs": -1.0 if self.max_rfs is None else float(self.max_rfs),
+            "max_rfs": -1.0 if self._max_rfs is None else float(self._max_rfs),
         }
         par = np.array([settings[name] for name in cl.PARAMS], dtype=np.float64)
-        flag_values = {"diag_only": self.diag_only, "update_D": self.update_D, "meta": self.meta,
-                       "bisquare": self.kernel == "bisquare"}
+        flag_values = {"diag_only": self._diag, "update_D": self._update_D, "meta": self._meta,
+                       "bisquare": not self._gaussian}
         flags = np.array([bool(flag_values[name]) for name in cl.FLAGS], dtype=np.int64)
         init_D = np.ascontiguousarray(self._init_D, dtype=np.float64).ravel()
         init_M = np.ascontiguousarray(self._init_M, dtype=np.float64).ravel()
