@@ -129,7 +129,7 @@ def bench_case(name: str, make: Callable[[], LWPR], X: np.ndarray, Y: np.ndarray
           f"{int(np.median(rfs))} RFs in total after them")
     for engine in ENGINES:
         wall, cpu = med[engine]
-        print(f"  {engine:8s}: {wall:7.2f} s/epoch wall, {cpu:7.2f} s/epoch CPU (median of "
+        print(f"  {engine:8s}: {wall:7.3g} s/epoch wall, {cpu:7.3g} s/epoch CPU (median of "
               f"{len(times[engine])} runs x {epochs} epochs), {cpu / len(X) * 1e3:.3f} ms CPU/point")
     ratio_wall = med["numpy"][0] / med["compiled"][0]
     ratio_cpu = med["numpy"][1] / med["compiled"][1]

@@ -660,6 +660,7 @@ class LWPR:
             if max_reg >= self._R and self._R < d:
                 self._grow_projections(min(d, max_reg + 1))
             offs = np.array([self._slots[name][0] for name in cl.FIELDS], dtype=np.int64)
+            assert self._Mc.flags.c_contiguous  # so that the reshape below is a view
             i, K = cl.train(
                 X, Xn, Yn, i, n0, self._blk, self._cc, self._Mc.reshape(cap, -1), self._n_reg,
                 self._out, self._trust, self.n_pruned_, self.mean_x_, self.var_x_, self._K,

@@ -175,7 +175,9 @@ def test_vectorised_update_equals_per_rf_loop(diag_only: bool) -> None:
     kw: dict[str, Any] = dict(
         init_D=20.0, init_alpha=100.0, w_gen=0.3, diag_only=diag_only, meta=True, w_prune=0.8
     )
-    fast = LWPR(**kw).fit(X, Y, n_epochs=2)
+    fast = LWPR(**kw)
+    fast._engine = "numpy"  # the vectorised numpy code (the compiled engine: test_compiled_lwpr.py)
+    fast.fit(X, Y, n_epochs=2)
     slow = LWPR(**kw)
     slow._loop_rfs = True
     slow.fit(X, Y, n_epochs=2)
