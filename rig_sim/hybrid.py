@@ -41,12 +41,12 @@ from numpy.typing import NDArray
 
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
-from pushpredict_core.features import Pose
+from pushpredict_core.features import Pose, compose, relative
 from pushpredict_core.predictors.base import register
 from pushpredict_core.predictors.hybrid import ResidualKernel
 from pushpredict_core.shapes import Shape
 from pushpredict_core.transforms import canonical_quat
-from rig_sim.predictor import TUNE_PARAMS, PhysicsPredictor, _replay_world
+from rig_sim.predictor import TUNE_MAX, TUNE_PARAMS, PhysicsPredictor, PhysicsTuning, _replay_world
 from rig_sim.stepper import StepEngine, substeps
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, load_world
 
@@ -55,10 +55,6 @@ FloatArray = NDArray[np.float64]
 #: training proposals per process, keyed on the episode and the engine (cross-validation folds share pushes)
 _PROPOSALS: dict[str, Pose] = {}
 _PROPOSALS_MAX = 20_000
-
-PHYSICS_SETTINGS = ("grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution",
-                    "tune_episodes", "seed")
-
 
 def episode_rate(episodes: Sequence[Episode]) -> float:
     """The recording rate (Hz) of the episodes: from their stamps (which must be evenly spaced within
@@ -84,13 +80,13 @@ def nominal_physics(object_id: str, shape: Shape, tuned: dict[str, float]) -> Ob
 
 
 def check_tuned(name: str, tuned: Any) -> dict[str, float]:
-    """Tuned engine parameters: the four ``TUNE_PARAMS``, finite, >= 0, restitution <= 1."""
+    """Tuned engine parameters: the four ``TUNE_PARAMS``, finite, >= 0, at most ``TUNE_MAX`` (restitution 1)."""
     try:
         out = {k: float(tuned[k]) for k in TUNE_PARAMS}
     except (KeyError, TypeError, ValueError) as exc:
         raise ValidationError(f"{name}: tuned engine parameters missing or not numbers ({exc})") from exc
     for k, v in out.items():
-        if not (np.isfinite(v) and 0.0 <= v <= (1.0 if k == "restitution" else 10.0)):
+        if not (np.isfinite(v) and 0.0 <= v <= TUNE_MAX[k]):
             raise ValidationError(f"{name}: tuned {k} = {v!r} out of range")
     return out
 
@@ -221,6 +217,9 @@ class PyBulletEngine:
         k, t1 = finger_pos.shape[:2]
         pos, quat, conf = np.empty((k, t1, 3)), np.empty((k, t1, 4)), np.ones((k, t1))
         zero = np.zeros(3)
+        tol = float(getattr(model, "resync_tol", 0.0))
+        lo, hi = model.shape_.bounds()
+        rho = 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
         for i in range(k):
             fp = finger_pos[i]
             if self.settle:
@@ -229,55 +228,57 @@ class PyBulletEngine:
                 eng.set_state(object_pos0[i], object_quat0[i], zero, zero, fp[0], zero)
                 p0, q0, _l, _a = eng.get_state()
             pos[i, 0], quat[i, 0] = p0, canonical_quat(q0)
+            offset: Pose | None = None  # engine object -> prediction, while within resync_tol
             for t in range(t1 - 1):
                 p, q, lin, ang = eng.advance(fp[t], fp[t + 1])
+                own = Pose(p[None], canonical_quat(q)[None])
+                proposal = own if offset is None else compose(own, offset)
                 cur = Pose(pos[i, t][None], quat[i, t][None])
                 nxt, c, changed = model.correct(
                     Pose(fp[t][None], finger_quat[i, t][None]), Pose(fp[t + 1][None], finger_quat[i, t + 1][None]),
-                    cur, Pose(p[None], canonical_quat(q)[None]), rng)
+                    cur, proposal, rng)
                 if changed[0]:
-                    eng.set_object(nxt.p[0], nxt.q[0], lin, ang)
+                    gap = relative(own, nxt)
+                    angle = 2.0 * float(np.arccos(np.clip(abs(gap.q[0, 3]), 0.0, 1.0)))
+                    if float(np.linalg.norm(gap.p[0])) + angle * rho > tol:
+                        eng.set_object(nxt.p[0], nxt.q[0], lin, ang)
+                        offset = None
+                    else:
+                        offset = gap
                 pos[i, t + 1], quat[i, t + 1], conf[i, t + 1] = nxt.p[0], canonical_quat(nxt.q[0]), c[0]
         return pos, quat, conf
 
 
 class _Hybrid(ResidualKernel):
-    """A residual kernel learner on the tuned PyBullet engine (module docstring)."""
+    """A residual kernel learner on the tuned PyBullet engine (module docstring).
 
-    def __init__(
-        self,
-        *,
-        grid: str = "quick",
-        lateral_friction: Sequence[float] | None = None,
-        spinning_friction: Sequence[float] | None = None,
-        rolling_friction: Sequence[float] | None = None,
-        restitution: Sequence[float] | None = None,
-        tune_episodes: int = 8,
-        seed: int = 0,
-        **kernel: Any,
-    ) -> None:
-        super().__init__(**kernel)
-        self.grid = grid
-        self.lateral_friction = lateral_friction
-        self.spinning_friction = spinning_friction
-        self.rolling_friction = rolling_friction
-        self.restitution = restitution
-        self.tune_episodes = tune_episodes
-        self.seed = seed
+    Settings (keyword-only): the engine's tuning, the fields of
+    :class:`~rig_sim.predictor.PhysicsTuning` (``grid``, ``lateral_friction``, ...,
+    ``tune_episodes``, ``seed``; held in :attr:`tuning`, tuned as the ``physics`` baseline
+    tunes), then those of :class:`~pushpredict_core.predictors.hybrid.ResidualKernel`.
+    """
+
+    def __init__(self, **settings: Any) -> None:
+        tuning = {k: settings.pop(k) for k in PhysicsTuning.names() if k in settings}
+        super().__init__(**settings)
+        self.tuning = PhysicsTuning.from_dict(tuning)
 
     @classmethod
     def setting_names(cls) -> list[str]:
-        return [*PHYSICS_SETTINGS, *ResidualKernel.setting_names()]
+        return [*PhysicsTuning.names(), *ResidualKernel.setting_names()]
+
+    def _nested_settings(self) -> dict[str, Any]:
+        return self.tuning.to_dict()
 
     def _physics(self, rate_hz: float) -> PhysicsPredictor:
-        return PhysicsPredictor(
-            grid=self.grid, lateral_friction=self.lateral_friction, spinning_friction=self.spinning_friction,
-            rolling_friction=self.rolling_friction, restitution=self.restitution,
-            tune_episodes=self.tune_episodes, rate_hz=rate_hz, seed=self.seed)
+        return PhysicsPredictor(rate_hz=rate_hz, **self.tuning.to_dict())
 
     def _check_settings(self) -> None:
         super()._check_settings()
-        self._physics(15.0)._check_settings()
+        try:
+            self.tuning.check()
+        except ValidationError as exc:
+            raise ValidationError(f"{self.name}: {exc}") from exc
 
     def _fit(self, episodes: list[Episode]) -> None:
         """Tune the engine as ``physics`` does, then learn the residuals of its proposals."""
