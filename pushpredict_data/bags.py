@@ -104,12 +104,19 @@ class BagWriter:
         if self.path.is_dir() and (self.path.suffix == ".mcap" or not is_bag_folder(self.path)):
             raise BagError(f"{self.path}: an existing folder that is not a bag; not replacing it")
         self._single = self.path.suffix == ".mcap" and storage == "mcap"
-        self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
-        self._bagdir = self._tmpdir / (self.path.stem if self._single else self.path.name)
         plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        self._ts = _typestore()
-        self._writer = Writer(self._bagdir, version=9, storage_plugin=plugin)
-        self._writer.open()
+        self._ts = _typestore()  # before the temporary folder: it can take a while on a busy machine
+        tmp: Path | None = None
+        try:  # a signal (SIGTERM -> exception) while the writer opens leaves no temporary folder behind
+            tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
+            self._tmpdir = tmp
+            self._bagdir = tmp / (self.path.stem if self._single else self.path.name)
+            self._writer = Writer(self._bagdir, version=9, storage_plugin=plugin)
+            self._writer.open()
+        except BaseException:
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+            raise
         self._conns: dict[str, Any] = {}
         self._next_free = -np.inf
         self._n_episodes = 0
