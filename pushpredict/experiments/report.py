@@ -311,7 +311,8 @@ def _plots(
 ) -> list[Path]:
     made: list[Path] = []
     if exp.name.startswith("L") and exp.sizes:
-        wanted = ["KDEF-G quat", "KDEF-GA quat", "KDEF-GAE quat", "LWPR-G euler", "physics", "static", "attached"]
+        wanted = ["KDEF-G quat", "KDEF-GA quat", "KDEF-GAE quat", "LWPR-G euler", f"KDEF-GA quat {LEARNED_SUFFIX}",
+                  f"HYBRID-KDEF-GA quat {LEARNED_SUFFIX}", "physics", "static", "attached"]
         sizes = sorted({int(r["size"]) for r in rows})
         for measure in ("E_av_norm", "E_f_norm"):
             curves = {}

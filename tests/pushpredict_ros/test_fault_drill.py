@@ -155,10 +155,13 @@ def test_poison_request_is_refused_and_the_node_keeps_serving(
     served: Any, make: Any, match: str
 ) -> None:
     _, client, _ = served
+    req = make()  # building a 20,000-pose request takes seconds on a loaded machine: not the node's time
     t0 = time.monotonic()
-    resp = client._call(client.predict_client, make(), 20.0, "predict")
+    resp = client._call(client.predict_client, req, 20.0, "predict")
     assert not resp.success and re.search(match, resp.message), resp.message
-    assert len(resp.predicted_path.poses) == 0 and time.monotonic() - t0 < 5.0
+    # refused before any prediction: the node's own time is tiny, the round trip bounded
+    assert len(resp.predicted_path.poses) == 0 and resp.compute_time < 0.5, resp.compute_time
+    assert time.monotonic() - t0 < 15.0
     good = client._call(client.predict_client, _good(), 20.0, "predict")
     assert good.success and len(good.predicted_path.poses) == 151, good.message
 
