@@ -138,6 +138,20 @@ def _wait_active(client: SuiteClient, n_models: int, timeout: float = 60.0) -> s
     raise AssertionError(f"model {n_models} not active within {timeout} s")
 
 
+def _require_model(s: Suite, client: SuiteClient) -> None:
+    """Make sure the trainer has produced a model: the tests of this module share one suite and
+    the first one trains it; a test selected on its own (``-k``) pushes until a model is active."""
+    if s.models.is_dir() and any(p.name.startswith("model_") for p in s.models.iterdir()):
+        return
+    rng = np.random.default_rng(99)
+    n = len(read_dataset(s.dataset))
+    for _ in range(RETRAIN_EVERY - n % RETRAIN_EVERY):
+        push, _initial = _sample_push(client, rng)
+        res = client.push(push.start, push.end, push.duration)
+        assert res.success, res.message
+    _wait_active(client, 1)
+
+
 def _error(client: SuiteClient, ep: Any, model: str, points: np.ndarray) -> float:
     push = StraightPush(
         np.array(ep.params["push_start"]), np.array(ep.params["push_end"]), 8.0, STILL_S
@@ -213,6 +227,7 @@ def test_predictor_killed_mid_run_is_restarted_and_no_episode_lost(
     suite: tuple[Suite, SuiteClient],
 ) -> None:
     s, client = suite
+    _require_model(s, client)
     rng = np.random.default_rng(5)
     n_before = len(read_dataset(s.dataset))
     old_pid = s.pid("predictor")
@@ -256,6 +271,7 @@ def test_trainer_killed_while_training_is_restarted_and_no_model_lost(
     stays byte for byte, no partial one is left (each is written under a hidden name and
     renamed), and the restarted trainer trains the next generation, which the predictor serves."""
     s, client = suite
+    _require_model(s, client)
     gens = sorted(p.name for p in s.models.iterdir() if p.name.startswith("model_"))
     before = _file_digests(s.models)
     updates = len(client.model_updates)
@@ -284,7 +300,8 @@ def test_trainer_killed_while_training_is_restarted_and_no_model_lost(
 
 
 def test_command_line_clients(suite: tuple[Suite, SuiteClient], ros_domain_id: int) -> None:
-    s, _ = suite
+    s, client = suite
+    _require_model(s, client)
     n_before = len(read_dataset(s.dataset))
     env = ros_environment(ros_domain_id)
     env["PYTHONPATH"] = str(REPO)
