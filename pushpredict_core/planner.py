@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pushpredict_core.errors import ValidationError
-from pushpredict_core.features import qrot
+from pushpredict_core.features import qmul, qrot, yaw_quat
 from pushpredict_core.push import MOVE_S, RECORD_HZ, STILL_S, finger_profile
 from pushpredict_core.rollout import sampled_rollouts
 from pushpredict_core.shapes import Shape
@@ -64,6 +64,11 @@ class PlannerSettings:
     axis_in_object : ``axis_deg`` is measured from the object's body x axis instead (e.g. to push
         only the faces and directions a model has seen in training: the rig's box pushes run along
         body +x within +-45 deg).
+    symmetric_faces : with ``axis_in_object``, also push the faces that the shape's own symmetry
+        maps onto the trained one (:meth:`Shape.yaw_symmetry`: 4 for the rig's square box, 2 for a
+        cylinder on its side): the object's pose is relabelled by that turn about its body z axis
+        before the rollout (the same solid, so the same physics) and the prediction turned back,
+        so every push the model is asked about is one of the kind it was trained on.
     yaw_weight : metres of cost per radian of yaw error (0.1: 10 deg cost as much as 1.7 cm).
     spread_weight : cost per metre of final-position spread of sampled rollouts (0: not sampled;
         predictors without a conditional density to sample are planned without it).
@@ -83,6 +88,7 @@ class PlannerSettings:
     cone_deg: float = 360.0
     axis_deg: float | None = None
     axis_in_object: bool = False
+    symmetric_faces: bool = True
     yaw_weight: float = 0.1
     spread_weight: float = 0.0
     samples: int = 4
@@ -115,6 +121,10 @@ class PlannerSettings:
         need(self.height is None or 0.0 < self.height < 1.0, f"height must be in (0, 1) m, got {self.height!r}")
         need(0.0 < self.cone_deg <= 360.0, f"cone_deg must be in (0, 360], got {self.cone_deg!r}")
         need(self.axis_deg is None or np.isfinite(self.axis_deg), f"axis_deg must be finite, got {self.axis_deg!r}")
+        need(isinstance(self.axis_in_object, (bool, np.bool_)),
+             f"axis_in_object must be a bool, got {self.axis_in_object!r}")
+        need(isinstance(self.symmetric_faces, (bool, np.bool_)),
+             f"symmetric_faces must be a bool, got {self.symmetric_faces!r}")
         need(self.yaw_weight >= 0 and np.isfinite(self.yaw_weight), f"yaw_weight must be >= 0, got {self.yaw_weight!r}")
         need(self.spread_weight >= 0 and np.isfinite(self.spread_weight),
              f"spread_weight must be >= 0, got {self.spread_weight!r}")
@@ -277,22 +287,40 @@ def plan_push(
     else:
         axis = float(np.radians(st.axis_deg)) + (float(yaw_of(q0)) if st.axis_in_object else 0.0)
     cone = np.radians(st.cone_deg) / 2.0
-    mean = np.array([axis, 0.0, 0.5 * (st.min_length + st.max_length)])
-    std = np.array([min(cone, np.pi / 3), half / 2.0, 0.5 * (st.max_length - st.min_length)])
-    lo = np.array([axis - cone, -half, st.min_length])
-    hi = np.array([axis + cone, half, st.max_length])
+    # faces: the shape's turns about body z that map it onto itself (1: only the axis itself)
+    faces = shape.yaw_symmetry() if (st.symmetric_faces and st.axis_in_object) else 1
+    face_p = np.full(faces, 1.0 / faces)
+    # the search runs over (direction relative to its face's axis, offset, length)
+    # one search distribution per face, (faces, 3)
+    mean = np.tile([0.0, 0.0, 0.5 * (st.min_length + st.max_length)], (faces, 1))
+    std = np.tile([min(cone, np.pi / 3), half / 2.0, 0.5 * (st.max_length - st.min_length)], (faces, 1))
+    lo = np.array([-cone, -half, st.min_length])
+    hi = np.array([cone, half, st.max_length])
     per_iter = st.candidates // st.iterations
     best_cost = np.inf
     best: PlannedPush | None = None
     evaluated = 0
     quat_path = np.broadcast_to(np.array([0.0, 0.0, 0.0, 1.0]), (n_steps(st) + 1, 4))
     for _it in range(st.iterations):
-        cand = np.clip(mean + std * gen.standard_normal((per_iter, 3)), lo, hi)
+        if faces == 1:
+            face = np.zeros(per_iter, dtype=int)
+        elif _it == 0:  # every face gets its share of the first round
+            face = np.arange(per_iter) % faces
+        else:
+            face = gen.choice(faces, size=per_iter, p=face_p)
+        rel = np.clip(mean[face] + std[face] * gen.standard_normal((per_iter, 3)), lo, hi)
+        turn = 2.0 * np.pi * face / faces  # (n,) rad about body z
+        cand = rel.copy()
+        cand[:, 0] = axis + turn + rel[:, 0]  # absolute direction (table frame)
         paths, starts, ends, ok = finger_paths(shape, p0, q0, cand, finger_radius, st)
         n = cand.shape[0]
         fq = np.broadcast_to(quat_path, (n, *quat_path.shape)).copy()
-        op, oq = np.broadcast_to(p0, (n, 3)).copy(), np.broadcast_to(q0, (n, 4)).copy()
+        op = np.broadcast_to(p0, (n, 3)).copy()
+        # the same solid relabelled: its body x axis turned onto the pushed face's axis
+        oq = qmul(np.broadcast_to(q0, (n, 4)), yaw_quat(turn))
         pos, quat, _conf = predictor.rollout(paths, fq, op, oq, rng=gen)
+        if faces > 1:  # back to the object's own frame
+            quat = qmul(quat, yaw_quat(-turn)[:, None, :])
         cost = _candidate_cost(pos[:, -1], quat[:, -1], goal, st)
         if st.spread_weight > 0 and getattr(predictor, "samples", False):
             cost = cost + st.spread_weight * _spread(predictor, paths, fq, op, oq, st.samples, gen)
@@ -308,9 +336,15 @@ def plan_push(
         finite = np.flatnonzero(np.isfinite(cost))
         if finite.size >= 2:
             k = max(2, round(st.elite * n))
-            elite = cand[finite[np.argsort(cost[finite])[:k]]]
-            mean = elite.mean(axis=0)
-            std = np.maximum(elite.std(axis=0), 0.05 * (hi - lo))
+            best_k = finite[np.argsort(cost[finite])[:k]]
+            for f in range(faces):  # refit each face's distribution to its own elite members
+                elite = rel[best_k[face[best_k] == f]]
+                if elite.shape[0] >= 2:
+                    mean[f] = elite.mean(axis=0)
+                    std[f] = np.maximum(elite.std(axis=0), 0.05 * (hi - lo))
+            if faces > 1:  # the faces of the elite, smoothed so that no face is ruled out at once
+                counts = np.bincount(face[best_k], minlength=faces) + 0.5
+                face_p = counts / counts.sum()
     if best is None:
         raise ValidationError("planner: no candidate push line touches the object")
     return replace(best, evaluated=evaluated, seconds=time.perf_counter() - t0)

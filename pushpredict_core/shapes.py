@@ -281,6 +281,27 @@ class Shape:
         """Wireframe segments ``(E, 2, 3)`` in the object frame, for drawing outlines."""
         return np.concatenate([p.edges() for p in self.parts()], axis=0)
 
+    def yaw_symmetry(self, orders: tuple[int, ...] = (8, 6, 4, 3, 2), tol: float = 1e-9) -> int:
+        """The largest ``n`` of ``orders`` such that turning the solid by ``2 pi / n`` about its
+        body ``z`` axis (through the frame origin) maps it onto itself; 1 if none does.
+
+        Found, not declared: the signed distance of 400 seeded points around the solid (object
+        frame) must not change under the turn by more than ``tol`` (m). A square box gives 4,
+        a box with unequal sides and a cylinder lying along ``x`` give 2, a polyflap gives 1.
+        A mass distribution that breaks the symmetry (an offset centre of mass) is not seen here.
+        """
+        lo, hi = self.bounds()
+        centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) + 0.01
+        pts = centre + half * np.random.default_rng(0).uniform(-1.0, 1.0, (400, 3))
+        d0 = self.closest_points(pts)[2]
+        for n in sorted(orders, reverse=True):
+            a = 2.0 * math.pi / n
+            c, s = math.cos(a), math.sin(a)
+            turned = pts @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # rows turned by +a
+            if np.max(np.abs(self.closest_points(turned)[2] - d0)) <= tol:
+                return n
+        return 1
+
     def bounds(self) -> tuple[FloatArray, FloatArray]:
         """Axis-aligned bounds (min ``(3,)``, max ``(3,)``) of the object frame."""
         e = self.edges().reshape(-1, 3)

@@ -80,6 +80,10 @@ class PlannerConfig(NodeConfig):
     axis_frame: str = setting(
         "table", "frame of axis_deg: 'table' or 'object' (from the object's body x axis)", runtime=True
     )
+    symmetric_faces: bool = setting(
+        True, "with axis_frame 'object', also push the faces the shape's symmetry maps onto that axis",
+        runtime=True,
+    )
 
     def check(self) -> PlannerConfig:
         check_text("model_dir", self.model_dir)
@@ -104,7 +108,8 @@ class PlannerConfig(NodeConfig):
         """The planner settings of :func:`pushpredict_core.planner.plan_push` (checked)."""
         return PlannerSettings(
             candidates=self.candidates, iterations=self.iterations, cone_deg=self.cone_deg,
-            axis_deg=self.axis_deg, axis_in_object=self.axis_frame == "object", rate_hz=RECORD_HZ,
+            axis_deg=self.axis_deg, axis_in_object=self.axis_frame == "object",
+            symmetric_faces=self.symmetric_faces, rate_hz=RECORD_HZ,
         ).check()
 
 

@@ -1,17 +1,21 @@
 """Push planning on the simulated rig (issue 17): random goals, closed loop over pushes, per planner model.
 
-    .venv/bin/python scripts/planning_bench.py --model out/accuracy/models/default-LBC.npz \\
-        --train out/accuracy/default-train.mcap [--goals 30] [--budget 8] [--candidates 64] [--out out/planning]
+    .venv/bin/python scripts/planning_bench.py --model out/plan/box-KDEF-GA.npz \\
+        --train out/plan/box-train.mcap [--goals 30] [--budget 8] [--candidates 64] [--out out/planning]
+        [--symmetric-faces on|off]
 
-For each goal the box starts at the rig's nominal pose (yaw drawn in +-45 deg), the goal lies
-5-20 cm away in a random direction in front of the object's pushed face (a cone of +-60 deg
-around its body +x axis) with a yaw change of up to 60 deg (the goal's yaw counts only for
-the yaw tolerance).  Each planner model plans pushes along body +x (+-50 deg, the directions
-the rig's training pushes cover); every chosen push is executed by PyBullet with the world's
-true box physics (the reality), the pose after it observed exactly.  Rows: the learned model
-(``--model``), ``physics`` (tuned on ``--train``), and ``random`` (a random push of the same
-family, the floor).  Prints success within 2 cm / 10 deg, mean pushes, mean final error and the
-median planning time per push; writes ``<out>/planning.json``.
+The object is the model's (box, cylinder, polyflap, ...).  For each goal it starts upright at the
+rig's nominal position with its forward direction (``rig_sim.protocol.FORWARD_DIR``: body +x for
+the box, +y for the cylinder, -x for the polyflap) turned by a yaw drawn in +-45 deg; the goal
+lies 5-20 cm away within +-60 deg of that forward direction, with a yaw change of up to 60 deg
+(the goal's yaw counts only for the yaw tolerance).  Each planner model plans pushes along the
+forward direction (+-50 deg, the directions the rig's training pushes cover), on every face the
+shape's symmetry maps onto it unless ``--symmetric-faces off``; every chosen push is executed
+by PyBullet with the world's true physics of the object (the reality), the pose after it
+observed exactly.  Rows: the learned model (``--model``), ``physics`` (tuned on ``--train``),
+and ``random`` (a random push of the same family, the floor).  Prints success within
+2 cm / 10 deg, mean pushes, mean final error and the median planning time per push; writes
+``<out>/planning.json``.
 """
 
 from __future__ import annotations
@@ -50,8 +54,8 @@ class RandomPlanner:
 
 
 def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Path) -> None:
-    """Top view of a few closed-loop sequences: the box after each push (observed, solid), the model's
-    prediction for that push (dashed), the finger lines and the goal."""
+    """Top view of a few closed-loop sequences: the object's footprint rectangle after each push
+    (observed, solid), the model's prediction for that push (dashed), the finger lines and the goal."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -59,8 +63,9 @@ def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Pat
 
     from pushpredict_core.features import qrot
 
-    half = np.array(shape.size[:2]) / 2.0
-    corners = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [-1, -1, 0]], float) * [*half, 0]
+    lo, hi = shape.bounds()  # the footprint's bounding rectangle (object frame)
+    corners = np.array([[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0],
+                        [lo[0], lo[1], 0]], float)
 
     def outline(ax: Any, pose: list[float], **kw: Any) -> None:
         p, q = np.array(pose[:3]), np.array(pose[3:])
@@ -83,8 +88,8 @@ def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Pat
                      f"{100 * g['e_pos']:.1f} cm", fontsize=9)
         ax.set_xlabel("x (m)")
     axes[0][0].set_ylabel("y (m)")
-    fig.suptitle("push to goal: box after each push (solid: observed, dashed: predicted), finger lines, goal (red)",
-                 fontsize=9)
+    fig.suptitle(f"push to goal ({shape.kind}): object after each push (solid: observed, dashed: predicted), "
+                 "finger lines, goal (red)", fontsize=9)
     fig.tight_layout()
     tmp = path.with_name(".planning.png.tmp.png")
     fig.savefig(tmp, dpi=110)
@@ -101,18 +106,23 @@ def main() -> int:
     ap.add_argument("--candidates", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", help="rows to run: learned physics random")
+    ap.add_argument("--symmetric-faces", choices=("on", "off"), default="on")
     ap.add_argument("--out", default="out/planning")
     args = ap.parse_args()
     if not (1 <= args.goals <= 1000 and 1 <= args.budget <= 100 and 4 <= args.candidates <= 4096):
         print("planning_bench: --goals in [1, 1000], --budget in [1, 100], --candidates in [4, 4096]", file=sys.stderr)
         return 2
+    from rig_sim.objects import resting_height
+    from rig_sim.protocol import FORWARD_DIR
     from rig_sim.replay import replay
     from rig_sim.world import load_world
 
     world = load_world()
-    box = world.object("box")
     model, _meta = load_model(args.model)
     shape = model.shape_
+    obj = world.object(shape.kind)
+    fwd = FORWARD_DIR.get(shape.kind, (1.0, 0.0, 0.0))
+    fwd_deg = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
     radius = float(model.finger_radius)
     rows: dict[str, Any] = {"learned": model}
     if not args.only or "physics" in args.only:
@@ -120,14 +130,15 @@ def main() -> int:
     rows["random"] = RandomPlanner(args.seed)
     if args.only:
         rows = {k: v for k, v in rows.items() if k in args.only}
-    settings = PlannerSettings(candidates=args.candidates, iterations=2, cone_deg=100.0, axis_deg=0.0,
-                               axis_in_object=True, seed=args.seed)
+    settings = PlannerSettings(candidates=args.candidates, iterations=2, cone_deg=100.0, axis_deg=fwd_deg,
+                               axis_in_object=True, symmetric_faces=args.symmetric_faces == "on", seed=args.seed)
     rng = np.random.default_rng(args.seed)
-    z0 = 0.5 * float(shape.size[2]) if hasattr(shape, "size") else 0.075
+    z0 = resting_height(shape)
     goals = []
     for _ in range(args.goals):
-        yaw0 = rng.uniform(-np.pi / 4, np.pi / 4)
-        d, a = rng.uniform(0.05, 0.20), yaw0 + rng.uniform(-np.pi / 3, np.pi / 3)
+        heading = rng.uniform(-np.pi / 4, np.pi / 4)  # of the forward direction, as the rig's pushes
+        yaw0 = heading - np.radians(fwd_deg)  # the object's yaw (the box: the same)
+        d, a = rng.uniform(0.05, 0.20), heading + rng.uniform(-np.pi / 3, np.pi / 3)
         x0, y0 = world.protocol.object_xy
         yaw = yaw0 + rng.uniform(-np.pi / 3, np.pi / 3)
         goals.append((yaw0, Goal(x=x0 + d * np.cos(a), y=y0 + d * np.sin(a), yaw=yaw, tol_pos=0.02,
@@ -143,7 +154,7 @@ def main() -> int:
                 return state["p"].copy(), state["q"].copy()
 
             def execute(plan: PlannedPush, state: dict[str, np.ndarray] = state) -> None:
-                pos, quat = replay(shape, plan.finger, state["p"], state["q"], box.physics, world=world, settle=False)
+                pos, quat = replay(shape, plan.finger, state["p"], state["q"], obj.physics, world=world, settle=False)
                 state["p"], state["q"] = pos[-1], quat[-1]
 
             ep = push_to_goal(predictor, shape, observe, execute, goal, finger_radius=radius, budget=args.budget,
@@ -168,7 +179,8 @@ def main() -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".planning.json.tmp"
-    tmp.write_text(json.dumps({"goals": args.goals, "budget": args.budget, "candidates": args.candidates,
+    tmp.write_text(json.dumps({"object": shape.kind, "goals": args.goals, "budget": args.budget,
+                               "candidates": args.candidates, "symmetric_faces": args.symmetric_faces,
                                "seed": args.seed, "results": results}, indent=1))
     tmp.replace(out / "planning.json")
     if "learned" in results:

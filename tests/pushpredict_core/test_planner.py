@@ -16,7 +16,7 @@ from pushpredict_core.planner import (
     push_to_goal,
     yaw_of,
 )
-from pushpredict_core.shapes import shape_from_dict
+from pushpredict_core.shapes import Polyflap, shape_from_dict
 
 BOX = shape_from_dict({"kind": "box", "size": [0.1, 0.1, 0.15]})
 R = 0.015
@@ -139,3 +139,47 @@ def test_no_line_reaching_the_object_ends_the_loop_with_a_reason() -> None:
                       budget=3, settings=PlannerSettings(candidates=8, iterations=1, height=0.5))
     assert not ep.success and ep.pushes == 0 and executed == []
     assert ep.reason.startswith("no plan: planner: no candidate push line touches the object")
+
+
+class CarriedAlongBodyX(Carried):
+    """``Carried``, but it records the direction of every queried push in the object's body frame
+    (the relabelled one it is given): a model trained on pushes along body +x only."""
+
+    def __init__(self) -> None:
+        self.body_dirs: list[float] = []
+
+    def rollout(self, fp, fq, op, oq, *, rng=None):
+        d = fp[:, -1] - fp[:, 0]
+        self.body_dirs.extend((np.arctan2(d[:, 1], d[:, 0]) - yaw_of(oq)).tolist())
+        return super().rollout(fp, fq, op, oq, rng=rng)
+
+
+@pytest.mark.parametrize("symmetric", [False, True])
+def test_symmetric_faces_reach_a_goal_behind_the_box_with_pushes_of_the_trained_kind(symmetric: bool) -> None:
+    # the box turned 30 deg; the goal 12 cm behind it (along its body -x axis)
+    yaw0 = np.radians(30.0)
+    q0 = np.array([0.0, 0.0, np.sin(yaw0 / 2), np.cos(yaw0 / 2)])
+    goal = Goal(x=P0[0] - 0.12 * np.cos(yaw0), y=P0[1] - 0.12 * np.sin(yaw0))
+    model = CarriedAlongBodyX()
+    st = PlannerSettings(candidates=128, iterations=4, cone_deg=100.0, axis_deg=0.0, axis_in_object=True,
+                         symmetric_faces=symmetric)
+    plan = plan_push(model, BOX, P0, q0, goal, finger_radius=R, settings=st, rng=0)
+    # every push the model saw ran along its body +x within the cone (+-50 deg)
+    rel = (np.asarray(model.body_dirs) + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(rel).max() <= np.radians(50.0) + 1e-9
+    e_pos, e_yaw = pose_error(plan.predicted_pos[-1], plan.predicted_quat[-1], Goal(goal.x, goal.y, yaw0))
+    # the prediction comes back in the box's own frame (this model does not turn it)
+    assert e_yaw < 1e-9
+    if symmetric:  # the square box has 4 equivalent faces: the one facing the goal is pushed
+        assert e_pos < 0.01
+        d = plan.end - plan.start
+        assert abs(((np.arctan2(d[1], d[0]) - (yaw0 + np.pi)) + np.pi) % (2 * np.pi) - np.pi) < 0.2
+    else:  # only pushes along body +x: the goal behind cannot be approached
+        assert e_pos > 0.11
+
+
+def test_yaw_symmetry_of_the_shapes() -> None:
+    assert BOX.yaw_symmetry() == 4  # square footprint
+    assert shape_from_dict({"kind": "box", "size": [0.1, 0.14, 0.15]}).yaw_symmetry() == 2
+    assert shape_from_dict({"kind": "cylinder", "radius": 0.04, "length": 0.15}).yaw_symmetry() == 2
+    assert Polyflap().yaw_symmetry() == 1
