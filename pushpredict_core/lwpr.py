@@ -73,13 +73,14 @@ before learning, as the library's ``norm_in`` / ``norm_out``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
-from typing import Any, Literal, overload
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pushpredict_core.errors import NotFittedError, ValidationError
+from pushpredict_core.settings import Settings
 
 __all__ = ["LWPR", "LWPRSettings"]
 
@@ -263,7 +264,7 @@ def _frozen(v: Any) -> Any:
 
 
 @dataclass(frozen=True, eq=False)
-class LWPRSettings:
+class LWPRSettings(Settings):
     """The settings of an :class:`LWPR` model (defaults as the C library's ``lwpr_init_model``).
 
     Values are stored as given (a list stays a list); :meth:`check` validates them, once
@@ -329,25 +330,7 @@ class LWPRSettings:
     norm_out: float | ArrayLike | None = None
     max_rfs: int | None = None
 
-    @classmethod
-    def names(cls) -> tuple[str, ...]:
-        """The setting names, in the order of the fields (and of :meth:`LWPR.get_state`)."""
-        return tuple(f.name for f in fields(cls))
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any], *, base: LWPRSettings | None = None) -> LWPRSettings:
-        """Settings from ``values`` by name, the others from ``base`` (default: the library's defaults).
-
-        Unknown names are refused; the values are not checked here (see :meth:`check`).
-        """
-        unknown = sorted(set(values) - set(cls.names()))
-        if unknown:
-            raise ValidationError(f"LWPR: unknown setting(s) {unknown} (allowed: {list(cls.names())})")
-        return replace(base, **values) if base is not None else cls(**values)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings by name, values as stored."""
-        return {name: getattr(self, name) for name in self.names()}
+    label: ClassVar[str] = "LWPR"  # the fields' order is also that of :meth:`LWPR.get_state`
 
     def check(self, n_in: int | None = None, n_out: int | None = None) -> LWPRSettings:
         """Validate every setting; returns ``self``.
