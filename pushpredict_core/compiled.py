@@ -38,6 +38,9 @@ IntArray = NDArray[np.int64]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
+#: :func:`evaluate`'s ``cutoff`` of the ``fast`` engine: ``exp(-40) = 4.2e-18``
+EXP_CUTOFF = -40.0
+
 
 @_jit
 def _qmul(a: FloatArray, b: FloatArray, out: FloatArray) -> None:
@@ -145,6 +148,7 @@ def evaluate(
     dims: FloatArray,
     radius: float,
     tol: float,
+    cutoff: float = -np.inf,
 ) -> FloatArray:
     """The KDEF objective of candidates ``cand`` ``(n, P, 7)`` of problems ``rows`` ``(n,)`` -> ``(n, P)``.
 
@@ -152,6 +156,8 @@ def evaluate(
     ``vpos`` ``(F, K, 3, m)``, ``vquat`` ``(F, K, 4, m)`` scaled sample outputs, ``const`` ``(F, K, m)``,
     ``yscale`` ``(F, 7)`` inverse output bandwidths; ``frames`` ``(F, K, 7)`` with ``has_frame`` ``(F,)``;
     ``active`` ``(K, F)``.  With ``contact`` the term ``-((d_finger + d_table) / tol)^2 / 2`` is added.
+    Terms of a kernel sum more than ``-cutoff`` below its largest exponent are left out (``-inf``: none;
+    ``EXP_CUTOFF``: each is below ``4e-18`` times the sum, all ``m`` of them below ``m * 4e-18``).
     """
     n, p = cand.shape[0], cand.shape[1]
     n_f, m = vpos.shape[0], vpos.shape[3]
@@ -208,8 +214,10 @@ def evaluate(
                     total = -np.inf
                     continue
                 acc = 0.0
+                lo = mx + cutoff
                 for k in range(m):
-                    acc += math.exp(s[k] - mx)
+                    if s[k] >= lo:
+                        acc += math.exp(s[k] - mx)
                 total += mx + math.log(acc) - 0.5 * uu
             if contact:
                 # finger depth: the sphere centre in B_t m is m^-1 c
@@ -303,3 +311,24 @@ def select(pop: FloatArray, val: FloatArray, best: FloatArray, stall: IntArray, 
         else:
             keep[i] = True
     return live[keep]
+
+
+@_jit
+def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: float) -> FloatArray:
+    """Distances ``(n, k)`` of query rows ``coords`` ``(n, D)`` to the rows ``data[sidx]`` (``sidx``
+    ``(n, k)``; ``data.shape[0]`` = not found), ``inf`` where not found or at least ``sqrt(d_max)``
+    (the squared differences summed in column order, as the k-d tree does)."""
+    n, k = sidx.shape
+    out = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            r = sidx[i, j]
+            if r >= data.shape[0]:
+                out[i, j] = np.inf
+                continue
+            acc = 0.0
+            for d in range(coords.shape[1]):
+                e = coords[i, d] - data[r, d]
+                acc += e * e
+            out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
+    return out

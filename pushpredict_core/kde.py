@@ -63,6 +63,11 @@ IntArray = NDArray[np.int64]
 INDEX_KINDS = ("tree", "scan")
 #: ``index="tree"`` scans instead when the tree would hold more rows than this many per sample.
 TREE_COPY_BUDGET = 3.0
+#: the projected tree (``neighbours(..., projected=True)``) is used only when every tree row lies
+#: within this distance (bandwidth-scaled units) of the span of the kept principal directions
+SUBSPACE_TOL = 1e-9
+#: ... and spans at least this many dimensions (below, the plain tree is faster)
+PROJECT_MIN_DIMS = 8
 
 
 def block_size(param: str) -> int:
@@ -372,6 +377,8 @@ class FactorDensity:
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
         self.search_ = self.index
         self.scan_prep_: dict[str, Any] | None = None  # the scan's per-sample constants, made on first use
+        self.ptree_: tuple[FloatArray, FloatArray, cKDTree] | None = None  # the projected tree, made on first use
+        self.ptree_checked_ = False
         if self.index == "tree":
             rows, owner = _variants(X, self.x_space_)
             if rows.shape[0] > TREE_COPY_BUDGET * X.shape[0]:
@@ -415,8 +422,13 @@ class FactorDensity:
             raise NotFittedError("factor density used before fit")
 
     # ------------------------------------------------------------ queries
-    def neighbours(self, x: FloatArray) -> tuple[IntArray, FloatArray]:
+    def neighbours(self, x: FloatArray, *, projected: bool = False) -> tuple[IntArray, FloatArray]:
         """The ``m_max`` most relevant samples of each query ``x`` ``(K, D^x P)``.
+
+        With ``projected`` the k-d tree searches the tree rows in the principal directions they
+        span (:meth:`_projection`; where they span all dimensions, the plain tree); the distances
+        of the rows it finds are then recomputed in all dimensions and re-sorted, so the answer is
+        the plain tree's up to rounding (the same samples unless two distances tie to ~1e-12).
 
         Returns
         -------
@@ -444,8 +456,10 @@ class FactorDensity:
         qrows, qowner = _variants(x, self.x_space_, flip=flips)
         n_aug = self.tree_.n
         k_full = int(min(n_aug, m * self.max_variants_))
-        k0 = int(min(k_full, m * min(self.max_variants_, 2)))
-        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m)
+        # projected: ask for m rows first (sign copies of one sample are rarely both that near; the
+        # horizon check below asks again where they were): on the bench's pushes no query was asked again
+        k0 = int(min(k_full, m if projected else m * min(self.max_variants_, 2)))
+        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, projected)
         # Samples beyond a query's horizon (the smallest k0-th distance of its variants)
         # were not seen; the answer is exact when its m-th distance is within the horizon.
         redo = np.flatnonzero(-0.5 * horizon**2 > logw[:, -1])
@@ -453,17 +467,55 @@ class FactorDensity:
             sel = np.isin(qowner, redo)
             remap = np.full(x.shape[0], -1, dtype=np.int64)
             remap[redo] = np.arange(redo.size)
-            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m)
+            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, projected)
             idx[redo], logw[redo] = i2, w2
         return idx, logw
 
+    def _projection(self) -> tuple[FloatArray, FloatArray, cKDTree] | None:
+        """Mean ``(D,)``, principal directions ``(D, p)`` and a k-d tree of the tree rows' coordinates
+        in them, when the rows lie in a ``p < D`` dimensional affine subspace (to ``SUBSPACE_TOL``;
+        e.g. planar pushes: heights and tilt components constant); else ``None``.  Built on first use.
+
+        In such a subspace the squared distance of a query to every row is its squared distance
+        in the subspace plus the same constant (the query's distance to the subspace), so the
+        nearest rows are the same; the tree works in ``p`` instead of ``D`` dimensions, along axes
+        that follow the data.  Not for periodic (Euler angle) columns.
+        """
+        if not self.ptree_checked_:
+            self.ptree_checked_ = True
+            data = self.tree_.data
+            if self.param != "euler" and data.shape[0] > data.shape[1]:
+                mean = data.mean(axis=0)
+                c = data - mean
+                ev, vec = np.linalg.eigh(c.T @ c)
+                keep = ev > max(float(ev.max()), 1.0) * 1e-20
+                basis = np.ascontiguousarray(vec[:, keep])
+                if PROJECT_MIN_DIMS <= basis.shape[1] < data.shape[1]:
+                    resid = c - (c @ basis) @ basis.T
+                    if float(np.sqrt(np.max(np.sum(resid * resid, axis=1)))) <= SUBSPACE_TOL:
+                        self.ptree_ = (mean, basis, cKDTree(c @ basis, balanced_tree=False))
+        return self.ptree_
+
     def _tree_query(
-        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int
+        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int, projected: bool = False
     ) -> tuple[IntArray, FloatArray, FloatArray]:
-        dist, sidx = self.tree_.query(_tree_coordinates(qrows, self.x_space_)[0], k=kq,
-                                      distance_upper_bound=np.sqrt(self.d_max_))
-        dist = np.asarray(dist).reshape(qrows.shape[0], kq)
-        sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
+        coords = _tree_coordinates(qrows, self.x_space_)[0]
+        ub = np.sqrt(self.d_max_)
+        proj = self._projection() if projected else None
+        if proj is None:
+            dist, sidx = self.tree_.query(coords, k=kq, distance_upper_bound=ub)
+            dist = np.asarray(dist).reshape(qrows.shape[0], kq)
+            sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
+        else:
+            mean, basis, ptree = proj
+            _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub)
+            sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
+            from pushpredict_core.compiled import row_distances  # numba, loaded on first use
+
+            dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # the tree's bound is strict
+            order = np.argsort(dist, axis=1, kind="stable")
+            dist = np.take_along_axis(dist, order, axis=1)
+            sidx = np.where(np.isfinite(dist), np.take_along_axis(sidx, order, axis=1), self.tree_.n)
         horizon = np.full(x.shape[0], np.inf)
         np.minimum.at(horizon, qowner, dist[:, -1])
         idx, logw = _merge(x.shape[0], qowner, dist, sidx, self.owner_, m)

@@ -89,8 +89,10 @@ MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
-#: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
-ENGINES = ("compiled", "numpy")
+#: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference;
+#: ``fast``: ``compiled`` with the projected k-d tree (``FactorDensity.neighbours(projected=True)``)
+#: and the kernel sums' negligible terms skipped (``compiled.EXP_CUTOFF``)
+ENGINES = ("compiled", "numpy", "fast")
 
 
 def _check_scales(name: str, scales: object) -> None:
@@ -325,7 +327,7 @@ class _KernelPredictor(Predictor):
         out = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
             x = factor_inputs(inputs, name, self.param)
-            idx, logw = f.neighbours(x)
+            idx, logw = f.neighbours(x, projected=self.engine == "fast")
             out.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         return out
 
@@ -414,7 +416,7 @@ class _KernelPredictor(Predictor):
         return from_vectors(best, self.param), conf
 
     def _compiled_ok(self) -> bool:
-        return self.engine == "compiled" and self.param != "euler" and _shape_parts(self.shape_) is not None
+        return self.engine in ("compiled", "fast") and self.param != "euler" and _shape_parts(self.shape_) is not None
 
     def _maximise_compiled(
         self, init: FloatArray, prepared: list[Any], act: NDArray[np.bool_], obj: Pose, finger_next: FloatArray,
@@ -442,11 +444,12 @@ class _KernelPredictor(Predictor):
         fin = np.ascontiguousarray(finger_next, dtype=np.float64)
         outline = self._outline()
         act_c = np.ascontiguousarray(act)
+        cutoff = cc.EXP_CUTOFF if self.engine == "fast" else -np.inf
 
         def objective(c: FloatArray, rows: NDArray[np.int64]) -> FloatArray:
             return cc.evaluate(c, rows, vpos, vquat, const, yscale, frames, has_frame, act_c,
                                bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
-                               float(self.finger_radius), float(self.contact_tolerance))
+                               float(self.finger_radius), float(self.contact_tolerance), cutoff)
 
         st = self.de_settings
         pop = np.array(init, dtype=np.float64)
