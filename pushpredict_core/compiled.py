@@ -38,8 +38,17 @@ IntArray = NDArray[np.int64]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
-#: :func:`evaluate`'s ``cutoff`` of the ``fast`` engine: ``exp(-40) = 4.2e-18``
-EXP_CUTOFF = -40.0
+# exp_sum: Cody-Waite reduction x = k ln 2 + r (|r| <= ln 2 / 2), exp(r) by its Taylor polynomial
+# of degree 13 (truncation below 4e-18 relative), 2^k from the exponent bits
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_SHIFTER = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low mantissa bits
+_SHIFTER_BITS = 0x4338000000000000
+_C = tuple(1.0 / math.factorial(i) for i in range(14))
+_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11, _C12, _C13 = _C
+#: exponents below this give 0 in exp_sum (exp(-700) = 1e-304 of a sum that is at least 1)
+_EXP_FLOOR = -700.0
 
 
 @_jit
@@ -148,7 +157,7 @@ def evaluate(
     dims: FloatArray,
     radius: float,
     tol: float,
-    cutoff: float = -np.inf,
+    fast_exp: bool = False,
 ) -> FloatArray:
     """The KDEF objective of candidates ``cand`` ``(n, P, 7)`` of problems ``rows`` ``(n,)`` -> ``(n, P)``.
 
@@ -156,8 +165,8 @@ def evaluate(
     ``vpos`` ``(F, K, 3, m)``, ``vquat`` ``(F, K, 4, m)`` scaled sample outputs, ``const`` ``(F, K, m)``,
     ``yscale`` ``(F, 7)`` inverse output bandwidths; ``frames`` ``(F, K, 7)`` with ``has_frame`` ``(F,)``;
     ``active`` ``(K, F)``.  With ``contact`` the term ``-((d_finger + d_table) / tol)^2 / 2`` is added.
-    Terms of a kernel sum more than ``-cutoff`` below its largest exponent are left out (``-inf``: none;
-    ``EXP_CUTOFF``: each is below ``4e-18`` times the sum, all ``m`` of them below ``m * 4e-18``).
+    With ``fast_exp`` the kernel sums take their exponentials from :func:`exp_sum` (vectorised, within
+    one unit in the last place of ``math.exp``) instead of ``math.exp``.
     """
     n, p = cand.shape[0], cand.shape[1]
     n_f, m = vpos.shape[0], vpos.shape[3]
@@ -166,6 +175,9 @@ def evaluate(
     mv = np.empty(7)
     tmp = np.empty(10)
     s = np.empty(m)
+    tb = np.empty(m)
+    pb = np.empty(m)
+    ib = np.empty(m, dtype=np.int64)
     c_in = np.empty(3)
     c_new = np.empty(3)
     rel = np.empty(3)
@@ -204,19 +216,27 @@ def evaluate(
                 uu = u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3 + u4 * u4 + u5 * u5 + u6 * u6
                 vp, vq, cs = vpos[f, r], vquat[f, r], const[f, r]
                 mx = -np.inf
-                for k in range(m):
-                    v = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
-                         + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
-                    s[k] = v
-                    if v > mx:
-                        mx = v
+                if fast_exp:
+                    # the same exponents in a loop LLVM vectorises, their maximum (exact in any order) apart
+                    for k in range(m):
+                        s[k] = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
+                                + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
+                    mx = _max(s)
+                else:
+                    for k in range(m):
+                        v = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
+                             + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
+                        s[k] = v
+                        if v > mx:
+                            mx = v
                 if mx == -np.inf:
                     total = -np.inf
                     continue
-                acc = 0.0
-                lo = mx + cutoff
-                for k in range(m):
-                    if s[k] >= lo:
+                if fast_exp:
+                    acc = exp_sum(s, mx, tb, pb, ib)
+                else:
+                    acc = 0.0
+                    for k in range(m):
                         acc += math.exp(s[k] - mx)
                 total += mx + math.log(acc) - 0.5 * uu
             if contact:
@@ -242,6 +262,65 @@ def evaluate(
                 total += -0.5 * (e * e)
             out[i, j] = total
     return out
+
+
+@_jit
+def _max(s: FloatArray) -> float:
+    """Largest of ``s`` ``(m,)`` (``-inf`` if empty or all ``-inf``; no NaN expected), four running maxima."""
+    m0 = m1 = m2 = m3 = -np.inf
+    m = s.shape[0]
+    k = 0
+    while k + 4 <= m:
+        m0 = max(m0, s[k])
+        m1 = max(m1, s[k + 1])
+        m2 = max(m2, s[k + 2])
+        m3 = max(m3, s[k + 3])
+        k += 4
+    while k < m:
+        m0 = max(m0, s[k])
+        k += 1
+    return max(max(m0, m1), max(m2, m3))
+
+
+@_jit
+def exp_sum(s: FloatArray, mx: float, tb: FloatArray, pb: FloatArray, ib: IntArray) -> float:
+    """``sum_k exp(s_k - mx)`` for ``s_k <= mx`` (``s`` ``(m,)``; ``tb``, ``pb``, ``ib`` ``(m,)`` scratch),
+    summed in order of ``k``.  The exponentials are computed in three loops without branches or
+    calls, which LLVM vectorises: each is within one unit in the last place of ``math.exp``
+    (measured: largest relative difference 2.2e-16, 90 % bitwise equal), 2.6x faster on this machine.
+    Exponents below ``_EXP_FLOOR`` (and ``-inf``) give 0."""
+    m = s.shape[0]
+    for k in range(m):
+        v = s[k] - mx
+        ok = v >= _EXP_FLOOR
+        v = max(v, _EXP_FLOOR)
+        t = v * _LOG2E + _SHIFTER
+        kf = t - _SHIFTER
+        r = (v - kf * _LN2_HI) - kf * _LN2_LO
+        p = _C13
+        p = p * r + _C12
+        p = p * r + _C11
+        p = p * r + _C10
+        p = p * r + _C9
+        p = p * r + _C8
+        p = p * r + _C7
+        p = p * r + _C6
+        p = p * r + _C5
+        p = p * r + _C4
+        p = p * r + _C3
+        p = p * r + _C2
+        p = p * r + _C1
+        p = p * r + _C0
+        tb[k] = t
+        pb[k] = p if ok else 0.0
+    tbits = tb.view(np.int64)
+    for k in range(m):
+        ib[k] = (tbits[k] - _SHIFTER_BITS + 1023) << 52  # the bits of 2^k
+    scale = ib.view(np.float64)
+    acc = 0.0
+    for k in range(m):
+        acc += pb[k] * scale[k]
+    return acc
 
 
 @_jit

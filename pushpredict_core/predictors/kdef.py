@@ -91,7 +91,7 @@ BANDWIDTH_MODES = ("learned", "rule-of-thumb")
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
 #: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference;
 #: ``fast``: ``compiled`` with the projected k-d tree (``FactorDensity.neighbours(projected=True)``)
-#: and the kernel sums' negligible terms skipped (``compiled.EXP_CUTOFF``)
+#: and the kernel sums' exponentials vectorised (``compiled.exp_sum``)
 ENGINES = ("compiled", "numpy", "fast")
 
 
@@ -444,12 +444,12 @@ class _KernelPredictor(Predictor):
         fin = np.ascontiguousarray(finger_next, dtype=np.float64)
         outline = self._outline()
         act_c = np.ascontiguousarray(act)
-        cutoff = cc.EXP_CUTOFF if self.engine == "fast" else -np.inf
+        fast_exp = self.engine == "fast"
 
         def objective(c: FloatArray, rows: NDArray[np.int64]) -> FloatArray:
             return cc.evaluate(c, rows, vpos, vquat, const, yscale, frames, has_frame, act_c,
                                bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
-                               float(self.finger_radius), float(self.contact_tolerance), cutoff)
+                               float(self.finger_radius), float(self.contact_tolerance), fast_exp)
 
         st = self.de_settings
         pop = np.array(init, dtype=np.float64)
