@@ -3,9 +3,13 @@
 Data: 700 synthetic sliding-block pushes of 150 steps (105,000 steps; see
 ``tests/pushpredict_core/sliding_block.py``) and 64 test pushes.
 
-Current vs new, measured in the same run on the same fitted model: ``engine="numpy"`` (the
-reference implementation) and ``engine="compiled"`` (each optimiser generation in numba), with
-the same seed; the output states the largest difference of their predictions.
+Reference, current and new, measured in the same run on the same fitted model with the same
+seed: ``engine="numpy"`` (the reference implementation), ``engine="compiled"`` (each optimiser
+generation in numba; the default) and ``engine="fast"`` (``compiled`` plus the k-d tree in the
+principal subspace of the global factor's rows and the vectorised exp of the kernel sums).  The
+output gives medians over the repeats (wall and CPU), the ratios to the reference and to
+``compiled``, E_av^norm of each on the 64 test pushes and the largest difference of each
+engine's predictions from the reference's.
 
 With ``--naive`` also the baseline ("naive"): the same model with every
 factor's neighbour search replaced by a full scan computing each sample's
@@ -15,7 +19,7 @@ instead of the matrix-product expansion.  Its 64-rollout time is measured on
 the first ``--naive-steps`` steps and scaled to 150 (stated in the output).
 
 Run on one core: ``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/bench_kdef.py
-[--pushes 700] [--repeat 3] [--naive] [--profile]``.
+[--pushes 700] [--repeat 3] [--model FILE] [--naive] [--profile]``.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from sliding_block import sliding_episodes
 
 from pushpredict_core.kde import FactorDensity, _logsumexp
 from pushpredict_core.metrics import push_errors, step_errors, summarise
+from pushpredict_core.modelfile import load_model, save_model
 from pushpredict_core.predictors import make_predictor
 
 
@@ -85,7 +90,10 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=3, help="runs per timing (median; 64 rollouts: 1 + repeat // 3)")
     ap.add_argument("--naive", action="store_true", help="also time the naive scan (slow)")
     ap.add_argument("--naive-steps", type=int, default=10)
-    ap.add_argument("--profile", action="store_true", help="print where the 64-rollout time goes (compiled)")
+    ap.add_argument("--model", type=Path, default=None,
+                    help="load the fitted model from this file, or fit and save it there (the bandwidth "
+                         "search stops at a time budget, so fits differ between runs on a loaded machine)")
+    ap.add_argument("--profile", action="store_true", help="print where the 64-rollout time goes (fast)")
     args = ap.parse_args()
 
     train = sliding_episodes(args.pushes, 1, args.steps)
@@ -104,17 +112,24 @@ def main() -> int:
                            pp, pq, pts)
         return summarise([push_errors(e[k], r[k]) for k in range(len(test))]).E_av_norm
 
-    t_fit, model = _time(lambda: make_predictor("KDEF-GA", param="quat").fit(train), 1)
-    print(f"fit {t_fit:.1f} s (CPU {CPU[-1]:.1f} s)")
-    model.engine = "compiled"
-    model.rollout(fp[:1, :3], fq[:1, :3], op[:1], oq[:1], rng=0)  # compile (or load numba's cache) first
+    if args.model is not None and args.model.exists():
+        model, _meta = load_model(args.model)
+        print(f"model: {args.model} (fitted earlier on the same pushes)")
+    else:
+        t_fit, model = _time(lambda: make_predictor("KDEF-GA", param="quat").fit(train), 1)
+        print(f"fit {t_fit:.1f} s (CPU {CPU[-1]:.1f} s)")
+        if args.model is not None:
+            save_model(args.model, model)
     rows: dict[str, tuple[float, float, float, float, Any]] = {}
     r64 = 1 + args.repeat // 3
-    for engine in ("numpy", "compiled"):
+    labels = {"numpy": "reference (numpy)", "compiled": "current (compiled)", "fast": "new (fast)"}
+    for engine in ("numpy", "compiled", "fast"):
         model.engine = engine
+        # compile (or load numba's cache) first; the fast engine's projected tree is made on first use
+        model.rollout(fp[:1, :3], fq[:1, :3], op[:1], oq[:1], rng=0)
         t1, _ = _time(lambda: model.rollout(fp[:1], fq[:1], op[:1], oq[:1], rng=0), args.repeat)
         c1 = CPU[-1]
-        prof = cProfile.Profile() if (args.profile and engine == "compiled") else None
+        prof = cProfile.Profile() if (args.profile and engine == "fast") else None
         if prof:
             prof.enable()
         t64, out = _time(lambda: model.rollout(fp, fq, op, oq, rng=0), r64)
@@ -124,17 +139,22 @@ def main() -> int:
             pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(12)
             print(s.getvalue())
         rows[engine] = (t1, c1, t64, CPU[-1], out)
-        label = "current (numpy reference)" if engine == "numpy" else "new (compiled)"
-        print(f"[{label}] one rollout {t1:.3f} s (CPU {c1:.3f}), 64 rollouts {t64:.2f} s (CPU {CPU[-1]:.2f}), "
-              f"E_av_norm(64 test pushes) {score(out[0], out[1]):.4f}")
-    ref, new = rows["numpy"][4], rows["compiled"][4]
-    dp = float(np.max(np.abs(ref[0] - new[0])))
-    dq = float(np.max(np.abs(ref[1] - new[1])))
-    print(f"equality: max |position difference| {dp:.3g} m, max |quaternion difference| {dq:.3g} over "
-          f"64 x {args.steps} steps (compiled vs reference, same seed)")
-    print(f"ratio current/new: one rollout {rows['numpy'][0] / rows['compiled'][0]:.2f}x "
-          f"(CPU {rows['numpy'][1] / rows['compiled'][1]:.2f}x), 64 rollouts "
-          f"{rows['numpy'][2] / rows['compiled'][2]:.2f}x (CPU {rows['numpy'][3] / rows['compiled'][3]:.2f}x)")
+        print(f"[{labels[engine]}] one rollout {t1:.3f} s (CPU {c1:.3f}), 64 rollouts {t64:.2f} s "
+              f"(CPU {CPU[-1]:.2f}), E_av_norm(64 test pushes) {score(out[0], out[1]):.4f}", flush=True)
+    ref = rows["numpy"][4]
+    for engine in ("compiled", "fast"):
+        new = rows[engine][4]
+        dp = float(np.max(np.abs(ref[0] - new[0])))
+        dq = float(np.max(np.abs(ref[1] - new[1])))
+        print(f"equality: {engine} vs reference: max |position difference| {dp:.3g} m, max |quaternion "
+              f"difference| {dq:.3g} over 64 x {args.steps} steps (same seed)")
+    for base in ("numpy", "compiled"):
+        for engine in ("compiled", "fast"):
+            if engine == base:
+                continue
+            a, b = rows[base], rows[engine]
+            print(f"ratio {base}/{engine}: one rollout {a[0] / b[0]:.2f}x (CPU {a[1] / b[1]:.2f}x), "
+                  f"64 rollouts {a[2] / b[2]:.2f}x (CPU {a[3] / b[3]:.2f}x)")
     if args.naive:
         naive = make_predictor("KDEF-GA", param="quat", bandwidth_scales=model.learned_scales(),
                                engine="numpy").fit(train)

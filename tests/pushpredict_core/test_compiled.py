@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from sliding_block import sliding_episodes
@@ -94,6 +96,35 @@ def test_compiled_rollouts_equal_numpy_rollouts(name: str, data) -> None:
         m.engine = engine
         out[engine] = m.rollout(fp, fq, op, oq, rng=3)
     for a, b in zip(out["numpy"], out["compiled"], strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+
+
+def test_exp_sum_matches_math_exp() -> None:
+    """The vectorised exponentials: within 1 ulp per term of math.exp; -inf and below -700 give 0."""
+    rng = np.random.default_rng(4)
+    s = np.concatenate([-rng.random(997) * 60.0, [0.0, -np.inf, -701.0]])
+    mx = float(s.max())
+    ref = math.fsum(math.exp(v - mx) for v in s[:-2])
+    buf = (np.empty(s.size), np.empty(s.size), np.empty(s.size, dtype=np.int64))
+    assert abs(cc.exp_sum(s, mx, *buf) - ref) <= 1e-15 * ref
+    for v in (-1e-300, -0.5, -0.3465, -0.3466, -1.0, -37.0, -699.0):
+        one = np.array([v])
+        assert abs(cc.exp_sum(one, 0.0, *[b[:1] for b in buf]) - math.exp(v)) <= 2.3e-16 * math.exp(v)
+
+
+@pytest.mark.parametrize("name", ["KDEF-GA", "KDEF-G", "KDE-GA"])
+def test_fast_rollouts_equal_numpy_rollouts(name: str, data) -> None:
+    """Same settings, same seed: the fast engine (projected tree, vectorised exp) predicts what the
+    numpy reference predicts."""
+    train, test = data
+    m = make_predictor(name, **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    out = {}
+    for engine in ("numpy", "fast"):
+        m.engine = engine
+        out[engine] = m.rollout(fp, fq, op, oq, rng=3)
+    assert m.factors_[0].ptree_ is not None  # the first factor's planar rows were projected
+    for a, b in zip(out["numpy"], out["fast"], strict=True):
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
 
 

@@ -114,6 +114,54 @@ def test_many_sign_copies_fall_back_to_an_exact_scan(param: str) -> None:
         np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
 
 
+def _planar(n: int, n_x: int, rng: np.random.Generator) -> np.ndarray:
+    """Blocks of planar poses: height and tilt constant, yaw anywhere (sign copies where |w| < 0.71)."""
+    blocks = []
+    for _b in range(n_x):
+        pos = np.column_stack([rng.normal(0, 0.05, (n, 2)), np.full(n, 0.03)])
+        blocks.append(_vectors(Rotation.from_euler("z", rng.uniform(-np.pi, np.pi, n)), pos, "quat"))
+    return np.hstack(blocks)
+
+
+@pytest.mark.parametrize("param", ["quat", "vmf"])
+def test_projected_neighbours_match_bruteforce(param: str) -> None:
+    """Planar rows span 12 of 21 dimensions: the projected tree finds the brute-force neighbours
+    and the plain tree's answer (same samples, distances to rounding)."""
+    rng = np.random.default_rng(8)
+    X = _planar(600, 3, rng)
+    Y = _vectors(Rotation.from_rotvec(rng.normal(0, 0.1, (600, 3))), rng.normal(0, 0.01, (600, 3)), param)
+    f = FactorDensity(param=param, n_x=3, H=0.5, m_max=25, max_distance=50.0).fit(X, Y)
+    Q = _planar(6, 3, rng)
+    Q[0, 2] = 0.05  # off the data's subspace (another height)
+    Q[1, 3] = 0.1  # a tilted query
+    Q[1, 3:7] /= np.linalg.norm(Q[1, 3:7])
+    idx, logw = f.neighbours(Q, projected=True)
+    assert f.ptree_ is not None and f.ptree_[1].shape == (21, 12)
+    i0, w0 = f.neighbours(Q)
+    np.testing.assert_array_equal(idx, i0)
+    np.testing.assert_allclose(logw, w0, rtol=1e-12, atol=1e-12)
+    bw = f.x_space_.bandwidth
+    for k in range(Q.shape[0]):
+        d = np.array([_brute_distance(Q[k], X[j], bw, param) for j in range(X.shape[0])])
+        np.testing.assert_allclose(np.sort(-2.0 * logw[k]), np.sort(d)[:25], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
+
+
+def test_projection_declined_where_it_cannot_pay() -> None:
+    """Rows spanning all dimensions, or fewer than PROJECT_MIN_DIMS: the plain tree answers."""
+    X, Y = _data("quat", 300, 2, 4)
+    f = FactorDensity(param="quat", n_x=2, m_max=10).fit(X, Y)
+    i0, w0 = f.neighbours(X[:3])
+    idx, logw = f.neighbours(X[:3], projected=True)
+    assert f.ptree_ is None
+    np.testing.assert_array_equal(idx, i0)
+    np.testing.assert_array_equal(logw, w0)
+    rng = np.random.default_rng(9)
+    g = FactorDensity(param="quat", n_x=1, m_max=10).fit(_planar(300, 1, rng), Y)  # 4 of 7 dimensions
+    g.neighbours(X[:3, :7], projected=True)
+    assert g.ptree_ is None
+
+
 @pytest.mark.parametrize("param", PARAMS)
 def test_log_kernel_sum_matches_full_sum(param: str) -> None:
     X, Y = _data(param, 150, 1, 3)
