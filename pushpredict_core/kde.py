@@ -488,7 +488,7 @@ class FactorDensity:
                 mean = data.mean(axis=0)
                 c = data - mean
                 ev, vec = np.linalg.eigh(c.T @ c)
-                keep = ev > max(float(ev.max()), 1.0) * 1e-20
+                keep = ev > float(ev.max()) * 1e-12  # eigh leaves ~1e-16 of the largest in empty directions
                 basis = np.ascontiguousarray(vec[:, keep])
                 if PROJECT_MIN_DIMS <= basis.shape[1] < data.shape[1]:
                     resid = c - (c @ basis) @ basis.T

@@ -115,11 +115,11 @@ def test_many_sign_copies_fall_back_to_an_exact_scan(param: str) -> None:
 
 
 def _planar(n: int, n_x: int, rng: np.random.Generator) -> np.ndarray:
-    """Blocks of planar poses: height and tilt constant, yaw anywhere (sign copies where |w| < 0.71)."""
+    """Blocks of planar poses: height and tilt constant, yaw within +-2 rad (sign copies where |w| < 0.71)."""
     blocks = []
     for _b in range(n_x):
         pos = np.column_stack([rng.normal(0, 0.05, (n, 2)), np.full(n, 0.03)])
-        blocks.append(_vectors(Rotation.from_euler("z", rng.uniform(-np.pi, np.pi, n)), pos, "quat"))
+        blocks.append(_vectors(Rotation.from_euler("z", rng.uniform(-2.0, 2.0, (n, 1))), pos, "quat"))
     return np.hstack(blocks)
 
 
@@ -132,11 +132,12 @@ def test_projected_neighbours_match_bruteforce(param: str) -> None:
     Y = _vectors(Rotation.from_rotvec(rng.normal(0, 0.1, (600, 3))), rng.normal(0, 0.01, (600, 3)), param)
     f = FactorDensity(param=param, n_x=3, H=0.5, m_max=25, max_distance=50.0).fit(X, Y)
     Q = _planar(6, 3, rng)
-    Q[0, 2] = 0.05  # off the data's subspace (another height)
-    Q[1, 3] = 0.1  # a tilted query
+    Q[0, 2] += 5e-4  # off the data's subspace: 2 height bandwidths higher
+    Q[1, 3] = 1e-3  # a tilted query
     Q[1, 3:7] /= np.linalg.norm(Q[1, 3:7])
     idx, logw = f.neighbours(Q, projected=True)
     assert f.ptree_ is not None and f.ptree_[1].shape == (21, 12)
+    assert np.all(np.isfinite(logw))
     i0, w0 = f.neighbours(Q)
     np.testing.assert_array_equal(idx, i0)
     np.testing.assert_allclose(logw, w0, rtol=1e-12, atol=1e-12)
