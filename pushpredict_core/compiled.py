@@ -411,3 +411,46 @@ def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: f
                 acc += e * e
             out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
     return out
+
+
+@_jit
+def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, owner: IntArray,
+                   m: int, n_samples: int) -> tuple[IntArray, FloatArray]:
+    """kde._merge: the ``m`` nearest distinct samples ``(k, m)`` of each query from the tree answers
+    ``dist``, ``sidx`` ``(nq, kq)`` of its variants (``qowner`` ``(nq,)``; rows ``owner`` ``(rows,)``
+    of ``n_samples`` samples),
+    each sample at its smallest distance, ordered by distance and then sample index; index 0 and
+    log weight ``-inf`` where missing."""
+    out_idx = np.zeros((k, m), dtype=np.int64)
+    out_logw = np.full((k, m), -np.inf)
+    seen = np.zeros(n_samples, dtype=np.bool_)
+    order = np.argsort(qowner, kind="mergesort")
+    starts = np.searchsorted(qowner[order], np.arange(k + 1))
+    kq = dist.shape[1]
+    for i in range(k):
+        rows = order[starts[i]:starts[i + 1]]
+        d2 = np.empty(rows.shape[0] * kq)
+        so = np.empty(rows.shape[0] * kq, dtype=np.int64)
+        n = 0
+        for r in rows:
+            for j in range(kq):
+                if math.isfinite(dist[r, j]):
+                    d2[n] = dist[r, j] ** 2
+                    so[n] = owner[sidx[r, j]]
+                    n += 1
+        d2, so = d2[:n], so[:n]
+        by_sample = np.argsort(so, kind="mergesort")
+        by_distance = by_sample[np.argsort(d2[by_sample], kind="mergesort")]
+        got = 0
+        for t in by_distance:
+            s = so[t]
+            if seen[s]:
+                continue
+            seen[s] = True
+            if got < m:
+                out_idx[i, got] = s
+                out_logw[i, got] = -0.5 * d2[t]
+                got += 1
+        for t in range(n):
+            seen[so[t]] = False
+    return out_idx, out_logw

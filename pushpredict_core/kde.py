@@ -426,9 +426,12 @@ class FactorDensity:
         """The ``m_max`` most relevant samples of each query ``x`` ``(K, D^x P)``.
 
         With ``projected`` the k-d tree searches the tree rows in the principal directions they
-        span (:meth:`_projection`; where they span all dimensions, the plain tree); the distances
-        of the rows it finds are then recomputed in all dimensions and re-sorted, so the answer is
-        the plain tree's up to rounding (the same samples unless two distances tie to ~1e-12).
+        span (:meth:`_projection`; where there is no such subspace, the plain tree); the distances
+        of the rows it finds are recomputed in all dimensions and merged in compiled code
+        (:func:`pushpredict_core.compiled.merge_variants`, ordered as :func:`_merge` orders them), so
+        the answer is the plain tree's up to rounding: the same samples unless two distances tie
+        to ~1e-12 (equal distances are ordered by sample index, as the plain path orders them where
+        the tree holds sign copies).
 
         Returns
         -------
@@ -507,15 +510,16 @@ class FactorDensity:
             dist = np.asarray(dist).reshape(qrows.shape[0], kq)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
         else:
+            from pushpredict_core.compiled import merge_variants, row_distances  # numba, loaded on first use
+
             mean, basis, ptree = proj
             _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
-            from pushpredict_core.compiled import row_distances  # numba, loaded on first use
-
-            dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # the tree's bound is strict
-            order = np.argsort(dist, axis=1, kind="stable")
-            dist = np.take_along_axis(dist, order, axis=1)
-            sidx = np.where(np.isfinite(dist), np.take_along_axis(sidx, order, axis=1), self.tree_.n)
+            dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # unsorted; the tree's bound is strict
+            horizon = np.full(x.shape[0], np.inf)
+            np.minimum.at(horizon, qowner, np.max(dist, axis=1))
+            idx, logw = merge_variants(x.shape[0], qowner, dist, sidx, self.owner_, m, self.X_.shape[0])
+            return idx, logw, horizon
         horizon = np.full(x.shape[0], np.inf)
         np.minimum.at(horizon, qowner, dist[:, -1])
         idx, logw = _merge(x.shape[0], qowner, dist, sidx, self.owner_, m)

@@ -112,6 +112,25 @@ def test_exp_sum_matches_math_exp() -> None:
         assert abs(cc.exp_sum(one, 0.0, *[b[:1] for b in buf]) - math.exp(v)) <= 2.3e-16 * math.exp(v)
 
 
+@pytest.mark.parametrize("m", [3, 6, 9])
+def test_merge_variants_matches_kde_merge(m: int) -> None:
+    """The compiled merge of query variants = kde._merge, ties (equal distances) and missing rows included."""
+    from pushpredict_core.kde import _merge
+
+    rng = np.random.default_rng(m)
+    k, kq = 5, 6
+    qowner = np.array([0, 1, 2, 3, 4, 1, 3, 3])
+    owner = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0, 2, 5, 7])  # rows 8-11 are sign copies
+    dist = np.sort(rng.integers(1, 4, (8, kq)).astype(float), axis=1)
+    dist[0, -2:] = np.inf
+    sidx = rng.integers(0, 12, (8, kq))
+    sidx[0, -2:] = 12  # not found
+    ref = _merge(k, qowner, dist, sidx, owner, m)
+    got = cc.merge_variants(k, qowner, dist, sidx, owner, m, 8)
+    np.testing.assert_array_equal(got[0], ref[0])
+    np.testing.assert_array_equal(got[1], ref[1])
+
+
 @pytest.mark.parametrize("name", ["KDEF-GA", "KDEF-G", "KDE-GA"])
 def test_fast_rollouts_equal_numpy_rollouts(name: str, data) -> None:
     """Same settings, same seed: the fast engine (projected tree, vectorised exp) predicts what the
