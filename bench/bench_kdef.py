@@ -48,7 +48,7 @@ from pushpredict_core.predictors import make_predictor
 def _naive(f: FactorDensity) -> None:
     """Swap a factor's fast paths for the naive ones (same maths)."""
 
-    def neighbours(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def neighbours(x: np.ndarray, *, projected: bool = False) -> tuple[np.ndarray, np.ndarray]:
         m = min(f.m_max, f.X_.shape[0])
         idx = np.empty((x.shape[0], m), dtype=np.int64)
         logw = np.empty((x.shape[0], m))
@@ -64,7 +64,7 @@ def _naive(f: FactorDensity) -> None:
         d = f.y_space_.distance(y[:, :, None, :], yj[:, None, :, :])
         return _logsumexp(prep["logw"][:, None, :] - 0.5 * d)
 
-    f.neighbours = neighbours  # type: ignore[method-assign]
+    f.neighbours = neighbours  # type: ignore[method-assign,assignment]
     f.log_kernel_sum_prepared = lks_prepared  # type: ignore[method-assign]
 
 
@@ -112,6 +112,7 @@ def main() -> int:
                            pp, pq, pts)
         return summarise([push_errors(e[k], r[k]) for k in range(len(test))]).E_av_norm
 
+    model: Any  # a fitted KDEF-GA (engine, learned_scales)
     if args.model is not None and args.model.exists():
         model, _meta = load_model(args.model)
         print(f"model: {args.model} (fitted earlier on the same pushes)")

@@ -88,11 +88,12 @@ DEFAULT_FALL_RATE_DEG = 6.0
 MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
+#: ``fast`` (default): ``compiled`` with the k-d tree in the principal subspace the factor's rows span
+#: (``FactorDensity.neighbours(projected=True)``), a compiled merge of its answers and the kernel
+#: sums' exponentials vectorised (``compiled.exp_sum``), the same predictions to rounding;
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
-#: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference;
-#: ``fast``: ``compiled`` with the projected k-d tree (``FactorDensity.neighbours(projected=True)``)
-#: and the kernel sums' exponentials vectorised (``compiled.exp_sum``)
-ENGINES = ("compiled", "numpy", "fast")
+#: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
+ENGINES = ("fast", "compiled", "numpy")
 
 
 def _check_scales(name: str, scales: object) -> None:
@@ -144,7 +145,7 @@ class _KernelPredictor(Predictor):
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
         fall_rate_deg: float | None = None,
-        engine: str = "compiled",
+        engine: str = "fast",
     ) -> None:
         self.param = param
         self.H = H
