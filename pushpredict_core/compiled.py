@@ -457,3 +457,82 @@ def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, o
         for t in range(n):
             seen[so[t]] = False
     return out_idx, out_logw
+
+
+@_jit
+def _unit_canonical(q: FloatArray) -> None:
+    """kde.normalise_quats of one quaternion ``(4,)`` in place: divide by the norm, then ``w >= 0``."""
+    nrm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-300)
+    for a in range(4):
+        q[a] = q[a] / nrm
+    if q[3] < 0.0:
+        for a in range(4):
+            q[a] = -q[a]
+
+
+@_jit
+def sample_motions(idx: IntArray, logw: FloatArray, u: FloatArray, z: FloatArray, samples: FloatArray,
+                   bandwidth: FloatArray, frames: FloatArray, has_frame: bool) -> FloatArray:
+    """One factor's part of kdef's proposals: FactorDensity.sample (``u`` ``(K, n)`` uniforms,
+    ``z`` ``(K, n, 7)`` normals, drawn by the caller in that order) mapped back to object motions
+    ``G y G^-1`` with the factor frames ``frames`` ``(K, 7)`` where ``has_frame``; returns ``(K, n, 7)``
+    (features.unconjugate + to_vectors, quaternions with ``w >= 0``).  ``samples`` ``(M, 7)`` are the
+    factor's outputs, ``idx``, ``logw`` ``(K, m)`` its neighbours."""
+    k, m = idx.shape
+    n = u.shape[1]
+    out = np.empty((k, n, 7))
+    cdf = np.empty(m)
+    y = np.empty(7)
+    tmp = np.empty(7)
+    gi = np.empty(4)
+    for i in range(k):
+        top = -np.inf
+        for j in range(m):
+            if math.isfinite(logw[i, j]) and logw[i, j] > top:
+                top = logw[i, j]
+        shift = top if math.isfinite(top) else 0.0
+        tot = 0.0
+        for j in range(m):
+            w = math.exp(logw[i, j] - shift) if math.isfinite(logw[i, j]) else 0.0
+            cdf[j] = w
+            tot += w
+        div = tot if tot > 0.0 else 1.0
+        acc = 0.0
+        for j in range(m):
+            acc += cdf[j]
+            cdf[j] = acc / div
+        for s in range(n):
+            pick = 0
+            for j in range(m):
+                if cdf[j] <= u[i, s]:
+                    pick += 1
+            pick = min(pick, m - 1)
+            row = samples[idx[i, pick]]
+            for a in range(7):
+                y[a] = row[a] + z[i, s, a] * bandwidth[a]
+            _unit_canonical(y[3:7])
+            if has_frame:
+                # from_vectors (re-normalised), then G (y G^-1): features.unconjugate
+                g = frames[i]
+                nrm = max(math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6]), 1e-300)
+                for a in range(3, 7):
+                    y[a] = y[a] / nrm
+                gi[0], gi[1], gi[2], gi[3] = -g[3], -g[4], -g[5], g[6]
+                _qrot(gi, g[0:3], tmp[0:3])  # G^-1 = (-qrot(q*, p), q*)
+                for a in range(3):
+                    tmp[a] = -tmp[a]
+                _qrot(y[3:7], tmp[0:3], tmp[3:6])  # y G^-1
+                p0, p1, p2 = y[0] + tmp[3], y[1] + tmp[4], y[2] + tmp[5]
+                _qmul(y[3:7], gi, tmp[0:4])
+                tmp[4], tmp[5], tmp[6] = p0, p1, p2
+                _qrot(g[3:7], tmp[4:7], out[i, s, 0:3])
+                for a in range(3):
+                    out[i, s, a] = g[a] + out[i, s, a]
+                _qmul(g[3:7], tmp[0:4], out[i, s, 3:7])
+                if out[i, s, 6] < 0.0:
+                    for a in range(3, 7):
+                        out[i, s, a] = -out[i, s, a]
+            else:
+                for a in range(7):
+                    out[i, s, a] = y[a]
+    return out

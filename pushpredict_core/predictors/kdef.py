@@ -354,7 +354,17 @@ class _KernelPredictor(Predictor):
         """``n`` object-motion candidates ``(K, n, D)`` drawn from the active factors."""
         k = active.shape[0]
         draws = []
+        fast = self.engine == "fast" and self.param != "euler"
+        if fast:
+            from pushpredict_core import compiled as cc
         for f, frame, idx, logw in q:
+            if fast:
+                # FactorDensity.sample's random numbers, drawn the same way, and its maths compiled
+                u = rng.random((idx.shape[0], n))
+                z = rng.standard_normal((idx.shape[0], n, f.Y_.shape[1]))
+                g = np.zeros((k, 7)) if frame is None else np.concatenate([frame.p, frame.q], axis=1)
+                draws.append(cc.sample_motions(idx, logw, u, z, f.Y_, f.y_space_.bandwidth, g, frame is not None))
+                continue
             y = f.sample(idx, logw, n, rng)
             if frame is None:
                 draws.append(y)

@@ -112,6 +112,27 @@ def test_exp_sum_matches_math_exp() -> None:
         assert abs(cc.exp_sum(one, 0.0, *[b[:1] for b in buf]) - math.exp(v)) <= 2.3e-16 * math.exp(v)
 
 
+@pytest.mark.parametrize("name", ["KDEF-GA", "KDE-GA"])
+def test_compiled_proposals_match_numpy_proposals(name: str, data) -> None:
+    """The fast engine's proposals (compiled.sample_motions: FactorDensity.sample + unconjugate) are
+    the numpy engine's from the same random numbers, a factor without samples included."""
+    train, test = data
+    m = make_predictor(name, **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    t = 4
+    q, active, _conf = m._prepare(Pose(fp[:, t], fq[:, t]), Pose(fp[:, t + 1], fq[:, t + 1]), Pose(op, oq))
+    f, g, idx, lw = q[-1]
+    lw = lw.copy()
+    lw[1] = -np.inf  # no relevant sample: the first slot's output
+    q[-1] = (f, g, idx, lw)
+    active[1, -1] = name == "KDE-GA"
+    out = {}
+    for engine in ("numpy", "fast"):
+        m.engine = engine
+        out[engine] = m._proposals(q, active, 16, np.random.default_rng(5))
+    np.testing.assert_allclose(out["fast"], out["numpy"], rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("m", [3, 6, 9])
 def test_merge_variants_matches_kde_merge(m: int) -> None:
     """The compiled merge of query variants = kde._merge, ties (equal distances) and missing rows included."""
