@@ -48,7 +48,7 @@ from pushpredict_core.predictors import make_predictor
 def _naive(f: FactorDensity) -> None:
     """Swap a factor's fast paths for the naive ones (same maths)."""
 
-    def neighbours(x: np.ndarray, *, projected: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def neighbours(x: np.ndarray, *, fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
         m = min(f.m_max, f.X_.shape[0])
         idx = np.empty((x.shape[0], m), dtype=np.int64)
         logw = np.empty((x.shape[0], m))

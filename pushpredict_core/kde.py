@@ -63,7 +63,7 @@ IntArray = NDArray[np.int64]
 INDEX_KINDS = ("tree", "scan")
 #: ``index="tree"`` scans instead when the tree would hold more rows than this many per sample.
 TREE_COPY_BUDGET = 3.0
-#: the projected tree (``neighbours(..., projected=True)``) is used only when every tree row lies
+#: the projected tree (``neighbours(..., fast=True)``) is used only when every tree row lies
 #: within this distance (bandwidth-scaled units) of the span of the kept principal directions
 SUBSPACE_TOL = 1e-9
 #: ... and spans at least this many dimensions (below, the plain tree is faster)
@@ -422,16 +422,18 @@ class FactorDensity:
             raise NotFittedError("factor density used before fit")
 
     # ------------------------------------------------------------ queries
-    def neighbours(self, x: FloatArray, *, projected: bool = False) -> tuple[IntArray, FloatArray]:
+    def neighbours(self, x: FloatArray, *, fast: bool = False) -> tuple[IntArray, FloatArray]:
         """The ``m_max`` most relevant samples of each query ``x`` ``(K, D^x P)``.
 
-        With ``projected`` the k-d tree searches the tree rows in the principal directions they
-        span (:meth:`_projection`; where there is no such subspace, the plain tree); the distances
-        of the rows it finds are recomputed in all dimensions and merged in compiled code
-        (:func:`pushpredict_core.compiled.merge_variants`, ordered as :func:`_merge` orders them), so
-        the answer is the plain tree's up to rounding: the same samples unless two distances tie
-        to ~1e-12 (equal distances are ordered by sample index, as the plain path orders them where
-        the tree holds sign copies).
+        ``fast`` (the kernel predictors' ``engine="fast"``) gives the same answer to rounding, faster:
+        the k-d tree searches the tree rows in the principal directions they span where they lie in
+        a subspace (:meth:`_projection`; the distances of the rows it finds are then recomputed in
+        all dimensions), the first query asks for ``m`` rows (not ``2 m``; the horizon check asks
+        again where sign copies crowded them out) and the answers of a query's sign variants are
+        merged in compiled code (:func:`pushpredict_core.compiled.merge_variants`, in the order of
+        :func:`_merge`).  The same samples unless two distances tie to ~1e-12 (exactly equal
+        distances are ordered by sample index, as the plain path orders them where the tree holds
+        sign copies).
 
         Returns
         -------
@@ -459,10 +461,10 @@ class FactorDensity:
         qrows, qowner = _variants(x, self.x_space_, flip=flips)
         n_aug = self.tree_.n
         k_full = int(min(n_aug, m * self.max_variants_))
-        # projected: ask for m rows first (sign copies of one sample are rarely both that near; the
+        # fast: ask for m rows first (sign copies of one sample are rarely both that near; the
         # horizon check below asks again where they were): on the bench's pushes no query was asked again
-        k0 = int(min(k_full, m if projected else m * min(self.max_variants_, 2)))
-        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, projected)
+        k0 = int(min(k_full, m if fast else m * min(self.max_variants_, 2)))
+        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, fast)
         # Samples beyond a query's horizon (the smallest k0-th distance of its variants)
         # were not seen; the answer is exact when its m-th distance is within the horizon.
         redo = np.flatnonzero(-0.5 * horizon**2 > logw[:, -1])
@@ -470,7 +472,7 @@ class FactorDensity:
             sel = np.isin(qowner, redo)
             remap = np.full(x.shape[0], -1, dtype=np.int64)
             remap[redo] = np.arange(redo.size)
-            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, projected)
+            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, fast)
             idx[redo], logw[redo] = i2, w2
         return idx, logw
 
@@ -500,29 +502,30 @@ class FactorDensity:
         return self.ptree_
 
     def _tree_query(
-        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int, projected: bool = False
+        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int, fast: bool = False
     ) -> tuple[IntArray, FloatArray, FloatArray]:
         coords = _tree_coordinates(qrows, self.x_space_)[0]
         ub = np.sqrt(self.d_max_)
-        proj = self._projection() if projected else None
+        proj = self._projection() if fast else None
         if proj is None:
             dist, sidx = self.tree_.query(coords, k=kq, distance_upper_bound=ub)
             dist = np.asarray(dist).reshape(qrows.shape[0], kq)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
         else:
-            from pushpredict_core.compiled import merge_variants, row_distances  # numba, loaded on first use
+            from pushpredict_core.compiled import row_distances  # numba, loaded on first use
 
             mean, basis, ptree = proj
             _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
             dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # unsorted; the tree's bound is strict
-            horizon = np.full(x.shape[0], np.inf)
-            np.minimum.at(horizon, qowner, np.max(dist, axis=1))
-            idx, logw = merge_variants(x.shape[0], qowner, dist, sidx, self.owner_, m, self.X_.shape[0])
-            return idx, logw, horizon
         horizon = np.full(x.shape[0], np.inf)
-        np.minimum.at(horizon, qowner, dist[:, -1])
-        idx, logw = _merge(x.shape[0], qowner, dist, sidx, self.owner_, m)
+        np.minimum.at(horizon, qowner, np.max(dist, axis=1))  # the last (kq-th) distance where sorted
+        if fast and (proj is not None or self.owner_.shape[0] > self.X_.shape[0]):
+            from pushpredict_core.compiled import merge_variants
+
+            idx, logw = merge_variants(x.shape[0], qowner, dist, sidx, self.owner_, m, self.X_.shape[0])
+        else:
+            idx, logw = _merge(x.shape[0], qowner, dist, sidx, self.owner_, m)
         return idx, logw, horizon
 
     def log_kernel_sum(self, idx: IntArray, logw: FloatArray, y: FloatArray) -> FloatArray:

@@ -89,7 +89,7 @@ MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
 #: ``fast`` (default): ``compiled`` with the k-d tree in the principal subspace the factor's rows span
-#: (``FactorDensity.neighbours(projected=True)``), a compiled merge of its answers and the kernel
+#: (``FactorDensity.neighbours(fast=True)``), a compiled merge of its answers and the kernel
 #: sums' exponentials vectorised (``compiled.exp_sum``), the same predictions to rounding;
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
 #: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
@@ -328,7 +328,7 @@ class _KernelPredictor(Predictor):
         out = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
             x = factor_inputs(inputs, name, self.param)
-            idx, logw = f.neighbours(x, projected=self.engine == "fast")
+            idx, logw = f.neighbours(x, fast=self.engine == "fast")
             out.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         return out
 

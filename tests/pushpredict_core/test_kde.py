@@ -135,7 +135,7 @@ def test_projected_neighbours_match_bruteforce(param: str) -> None:
     Q[0, 2] += 5e-4  # off the data's subspace: 2 height bandwidths higher
     Q[1, 3] = 1e-3  # a tilted query
     Q[1, 3:7] /= np.linalg.norm(Q[1, 3:7])
-    idx, logw = f.neighbours(Q, projected=True)
+    idx, logw = f.neighbours(Q, fast=True)
     assert f.ptree_ is not None and f.ptree_[1].shape == (21, 12)
     assert np.all(np.isfinite(logw))
     i0, w0 = f.neighbours(Q)
@@ -153,13 +153,13 @@ def test_projection_declined_where_it_cannot_pay() -> None:
     X, Y = _data("quat", 300, 2, 4)
     f = FactorDensity(param="quat", n_x=2, m_max=10).fit(X, Y)
     i0, w0 = f.neighbours(X[:3])
-    idx, logw = f.neighbours(X[:3], projected=True)
+    idx, logw = f.neighbours(X[:3], fast=True)
     assert f.ptree_ is None
     np.testing.assert_array_equal(idx, i0)
     np.testing.assert_array_equal(logw, w0)
     rng = np.random.default_rng(9)
     g = FactorDensity(param="quat", n_x=1, m_max=10).fit(_planar(300, 1, rng), Y)  # 4 of 7 dimensions
-    g.neighbours(X[:3, :7], projected=True)
+    g.neighbours(X[:3, :7], fast=True)
     assert g.ptree_ is None
 
 
