@@ -362,8 +362,8 @@ class _KernelPredictor(Predictor):
                 # FactorDensity.sample's random numbers, drawn the same way, and its maths compiled
                 u = rng.random((idx.shape[0], n))
                 z = rng.standard_normal((idx.shape[0], n, f.Y_.shape[1]))
-                g = np.zeros((k, 7)) if frame is None else np.concatenate([frame.p, frame.q], axis=1)
-                draws.append(cc.sample_motions(idx, logw, u, z, f.Y_, f.y_space_.bandwidth, g, frame is not None))
+                gv = np.zeros((k, 7)) if frame is None else np.concatenate([frame.p, frame.q], axis=1)
+                draws.append(cc.sample_motions(idx, logw, u, z, f.Y_, f.y_space_.bandwidth, gv, frame is not None))
                 continue
             y = f.sample(idx, logw, n, rng)
             if frame is None:
