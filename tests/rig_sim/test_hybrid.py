@@ -245,7 +245,7 @@ DEFAULT_SETTINGS = {
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
     "selection_budget": 120.0, "selection_holdout": 0.1, "selection_steps": 600, "selection_evaluations": 80,
     "contact_constraint": True, "contact_tolerance": 0.001, "support_gap": 0.003, "fall_rate_deg": None,
-    "engine": "compiled",
+    "engine": "fast",  # the kernel predictors' default since issue 16 part 1 (was "compiled")
 }
 #: the customised hybrid of tests/data/models/hybrid-kdef-ga-v1.npz (differences from the defaults)
 CUSTOM = {
@@ -279,7 +279,8 @@ def test_the_hybrid_tunes_its_engine_with_the_physics_baselines_tuning_settings(
 def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identically() -> None:
     """tests/data/models/hybrid-kdef-ga-v1.npz was written by the code before PhysicsTuning (see the README there)."""
     m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
-    assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM}
+    # written when "compiled" was the default engine; the file keeps it
+    assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM, "engine": "compiled"}
     assert {**meta["settings"], "resync_tol": 0.0} == m.get_settings()  # the file predates resync_tol
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
