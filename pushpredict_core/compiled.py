@@ -536,3 +536,73 @@ def sample_motions(idx: IntArray, logw: FloatArray, u: FloatArray, z: FloatArray
                 for a in range(7):
                     out[i, s, a] = y[a]
     return out
+
+
+@_jit
+def de_run(
+    pop: FloatArray,
+    rng: np.random.Generator,
+    generations: int,
+    crossover: float,
+    weight: float,
+    tol: float,
+    patience: int,
+    vpos: FloatArray,
+    vquat: FloatArray,
+    const: FloatArray,
+    yscale: FloatArray,
+    frames: FloatArray,
+    has_frame: NDArray[np.bool_],
+    active: NDArray[np.bool_],
+    contact: bool,
+    obj: FloatArray,
+    finger: FloatArray,
+    outline: FloatArray,
+    kinds: IntArray,
+    rots: FloatArray,
+    centres: FloatArray,
+    dims: FloatArray,
+    radius: float,
+    tol_contact: float,
+    fast_exp: bool,
+) -> FloatArray:
+    """The whole differential evolution of kdef's ``_maximise_compiled`` in one call: ``pop``
+    ``(K, P, 7)`` (normalised in place), then per generation :func:`trials`, :func:`evaluate` and
+    :func:`select` with the random numbers drawn from ``rng`` by numba's Generator, which gives the
+    numbers numpy's gives for the same calls and advances the caller's generator alike.  Returns the
+    best candidate of each problem ``(K, 7)``."""
+    k, p, dim = pop.shape
+    normalise(pop)
+    val = evaluate(pop, np.arange(k), vpos, vquat, const, yscale, frames, has_frame, active, contact, obj,
+                   finger, outline, kinds, rots, centres, dims, radius, tol_contact, fast_exp)
+    best = np.empty(k)
+    for i in range(k):
+        b = val[i, 0]
+        for j in range(1, p):
+            if val[i, j] > b:
+                b = val[i, j]
+        best[i] = b
+    stall = np.zeros(k, dtype=np.int64)
+    live = np.arange(k)
+    for _gen in range(generations):
+        n = live.shape[0]
+        r1 = rng.integers(1, p, size=(n, p))
+        r2 = rng.integers(1, p - 1, size=(n, p))
+        r3 = rng.integers(1, p - 2, size=(n, p))
+        cross = rng.random((n, p, dim))
+        forced = rng.integers(0, dim, size=(n, p))
+        trial = trials(pop, live, r1, r2, r3, cross, forced, crossover, weight)
+        tval = evaluate(trial, live, vpos, vquat, const, yscale, frames, has_frame, active, contact, obj, finger,
+                        outline, kinds, rots, centres, dims, radius, tol_contact, fast_exp)
+        live = select(pop, val, best, stall, live, trial, tval, tol, patience)
+        if live.shape[0] == 0:
+            break
+    out = np.empty((k, dim))
+    for i in range(k):
+        arg = 0
+        for j in range(1, p):
+            if val[i, j] > val[i, arg]:
+                arg = j
+        for d in range(dim):
+            out[i, d] = pop[i, arg, d]
+    return out

@@ -464,6 +464,11 @@ class _KernelPredictor(Predictor):
 
         st = self.de_settings
         pop = np.array(init, dtype=np.float64)
+        if fast_exp:  # engine "fast": the generation loop compiled too, the same random numbers
+            return cc.de_run(pop, rng, int(st.generations), float(st.crossover), float(st.weight), float(st.tol),
+                             int(st.patience), vpos, vquat, const, yscale, frames, has_frame, act_c,
+                             bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
+                             float(self.finger_radius), float(self.contact_tolerance), True)
         cc.normalise(pop)
         _k, p, dim = pop.shape
         val = objective(pop, np.arange(k))
