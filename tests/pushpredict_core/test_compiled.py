@@ -133,6 +133,27 @@ def test_compiled_proposals_match_numpy_proposals(name: str, data) -> None:
     np.testing.assert_allclose(out["fast"], out["numpy"], rtol=0, atol=1e-12)
 
 
+def test_de_run_draws_what_the_python_loop_draws(data) -> None:
+    """compiled.de_run (numba's Generator inside) = the generation loop in Python: the same best
+    candidates, and the caller's generator left in the same state."""
+    train, test = data
+    m = make_predictor("KDEF-GA", **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    t = 6
+    finger, finger_next, obj = Pose(fp[:, t], fq[:, t]), Pose(fp[:, t + 1], fq[:, t + 1]), Pose(op, oq)
+    q, active, _conf = m._prepare(finger, finger_next, obj)
+    init = m._proposals(q, active, m.population, np.random.default_rng(2))
+    prepared = [(f, g, idx, f.prepare(idx, lw)) for f, g, idx, lw in q]
+    out, after = {}, {}
+    for engine in ("compiled", "fast"):
+        m.engine = engine
+        rng = np.random.default_rng(9)
+        out[engine] = m._maximise_compiled(init, prepared, active, obj, finger_next.p, rng)
+        after[engine] = rng.random(3)
+    np.testing.assert_allclose(out["fast"], out["compiled"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(after["fast"], after["compiled"])
+
+
 @pytest.mark.parametrize("m", [3, 6, 9])
 def test_merge_variants_matches_kde_merge(m: int) -> None:
     """The compiled merge of query variants = kde._merge, ties (equal distances) and missing rows included."""
