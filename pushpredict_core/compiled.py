@@ -39,6 +39,8 @@ IntArray = NDArray[np.int64]
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: exp_sum only: lets LLVM fuse its polynomial's multiply-adds (1.45x faster; as accurate)
 _jit_fma = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+#: de_run only: keeps the GIL, since numba's Generator does not take the generator's lock as numpy's does
+_jit_gil = numba.njit(cache=True, error_model="numpy")
 
 # exp_sum: Cody-Waite reduction x = k ln 2 + r (|r| <= ln 2 / 2), exp(r) by its Taylor polynomial
 # of degree 13 (truncation below 4e-18 relative), 2^k from the exponent bits
@@ -538,7 +540,7 @@ def sample_motions(idx: IntArray, logw: FloatArray, u: FloatArray, z: FloatArray
     return out
 
 
-@_jit
+@_jit_gil
 def de_run(
     pop: FloatArray,
     rng: np.random.Generator,
