@@ -37,6 +37,22 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+#: exp_sum only: lets LLVM fuse its polynomial's multiply-adds (1.45x faster; as accurate)
+_jit_fma = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
+#: de_run only: keeps the GIL, since numba's Generator does not take the generator's lock as numpy's does
+_jit_gil = numba.njit(cache=True, error_model="numpy")
+
+# exp_sum: Cody-Waite reduction x = k ln 2 + r (|r| <= ln 2 / 2), exp(r) by its Taylor polynomial
+# of degree 13 (truncation below 4e-18 relative), 2^k from the exponent bits
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01
+_LN2_LO = 1.90821492927058770002e-10
+_SHIFTER = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer in the low mantissa bits
+_SHIFTER_BITS = 0x4338000000000000
+_C = tuple(1.0 / math.factorial(i) for i in range(14))
+_C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11, _C12, _C13 = _C
+#: exponents below this give 0 in exp_sum (exp(-700) = 1e-304 of a sum that is at least 1)
+_EXP_FLOOR = -700.0
 
 
 @_jit
@@ -145,6 +161,7 @@ def evaluate(
     dims: FloatArray,
     radius: float,
     tol: float,
+    fast_exp: bool = False,
 ) -> FloatArray:
     """The KDEF objective of candidates ``cand`` ``(n, P, 7)`` of problems ``rows`` ``(n,)`` -> ``(n, P)``.
 
@@ -152,6 +169,8 @@ def evaluate(
     ``vpos`` ``(F, K, 3, m)``, ``vquat`` ``(F, K, 4, m)`` scaled sample outputs, ``const`` ``(F, K, m)``,
     ``yscale`` ``(F, 7)`` inverse output bandwidths; ``frames`` ``(F, K, 7)`` with ``has_frame`` ``(F,)``;
     ``active`` ``(K, F)``.  With ``contact`` the term ``-((d_finger + d_table) / tol)^2 / 2`` is added.
+    With ``fast_exp`` the kernel sums take their exponentials from :func:`exp_sum` (vectorised, within
+    one unit in the last place of ``math.exp``) instead of ``math.exp``.
     """
     n, p = cand.shape[0], cand.shape[1]
     n_f, m = vpos.shape[0], vpos.shape[3]
@@ -160,6 +179,9 @@ def evaluate(
     mv = np.empty(7)
     tmp = np.empty(10)
     s = np.empty(m)
+    tb = np.empty(m)
+    pb = np.empty(m)
+    ib = np.empty(m, dtype=np.int64)
     c_in = np.empty(3)
     c_new = np.empty(3)
     rel = np.empty(3)
@@ -198,18 +220,28 @@ def evaluate(
                 uu = u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3 + u4 * u4 + u5 * u5 + u6 * u6
                 vp, vq, cs = vpos[f, r], vquat[f, r], const[f, r]
                 mx = -np.inf
-                for k in range(m):
-                    v = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
-                         + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
-                    s[k] = v
-                    if v > mx:
-                        mx = v
+                if fast_exp:
+                    # the same exponents in a loop LLVM vectorises, their maximum (exact in any order) apart
+                    for k in range(m):
+                        s[k] = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
+                                + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
+                    mx = _max(s)
+                else:
+                    for k in range(m):
+                        v = (cs[k] + (u0 * vp[0, k] + u1 * vp[1, k] + u2 * vp[2, k])
+                             + abs(u3 * vq[0, k] + u4 * vq[1, k] + u5 * vq[2, k] + u6 * vq[3, k]))
+                        s[k] = v
+                        if v > mx:
+                            mx = v
                 if mx == -np.inf:
                     total = -np.inf
                     continue
-                acc = 0.0
-                for k in range(m):
-                    acc += math.exp(s[k] - mx)
+                if fast_exp:
+                    acc = exp_sum(s, mx, tb, pb, ib)
+                else:
+                    acc = 0.0
+                    for k in range(m):
+                        acc += math.exp(s[k] - mx)
                 total += mx + math.log(acc) - 0.5 * uu
             if contact:
                 # finger depth: the sphere centre in B_t m is m^-1 c
@@ -234,6 +266,66 @@ def evaluate(
                 total += -0.5 * (e * e)
             out[i, j] = total
     return out
+
+
+@_jit
+def _max(s: FloatArray) -> float:
+    """Largest of ``s`` ``(m,)`` (``-inf`` if empty or all ``-inf``; no NaN expected), four running maxima."""
+    m0 = m1 = m2 = m3 = -np.inf
+    m = s.shape[0]
+    k = 0
+    while k + 4 <= m:
+        m0 = max(m0, s[k])
+        m1 = max(m1, s[k + 1])
+        m2 = max(m2, s[k + 2])
+        m3 = max(m3, s[k + 3])
+        k += 4
+    while k < m:
+        m0 = max(m0, s[k])
+        k += 1
+    return max(max(m0, m1), max(m2, m3))
+
+
+@_jit_fma
+def exp_sum(s: FloatArray, mx: float, tb: FloatArray, pb: FloatArray, ib: IntArray) -> float:
+    """``sum_k exp(s_k - mx)`` for ``s_k <= mx`` (``s`` ``(m,)``; ``tb``, ``pb``, ``ib`` ``(m,)`` scratch),
+    summed in order of ``k``.  The exponentials are computed in three loops without branches or
+    calls, which LLVM vectorises (and whose multiply-adds it may fuse): each is within one unit in
+    the last place of ``math.exp`` (measured without fusing: largest relative difference 2.2e-16,
+    90 % bitwise equal); 2.6x faster than ``math.exp`` on this machine, 3.8x with fused multiply-adds.
+    Exponents below ``_EXP_FLOOR`` (and ``-inf``) give 0."""
+    m = s.shape[0]
+    for k in range(m):
+        v = s[k] - mx
+        ok = v >= _EXP_FLOOR
+        v = max(v, _EXP_FLOOR)
+        t = v * _LOG2E + _SHIFTER
+        kf = t - _SHIFTER
+        r = (v - kf * _LN2_HI) - kf * _LN2_LO
+        p = _C13
+        p = p * r + _C12
+        p = p * r + _C11
+        p = p * r + _C10
+        p = p * r + _C9
+        p = p * r + _C8
+        p = p * r + _C7
+        p = p * r + _C6
+        p = p * r + _C5
+        p = p * r + _C4
+        p = p * r + _C3
+        p = p * r + _C2
+        p = p * r + _C1
+        p = p * r + _C0
+        tb[k] = t
+        pb[k] = p if ok else 0.0
+    tbits = tb.view(np.int64)
+    for k in range(m):
+        ib[k] = (tbits[k] - _SHIFTER_BITS + 1023) << 52  # the bits of 2^k
+    scale = ib.view(np.float64)
+    acc = 0.0
+    for k in range(m):
+        acc += pb[k] * scale[k]
+    return acc
 
 
 @_jit
@@ -303,3 +395,216 @@ def select(pop: FloatArray, val: FloatArray, best: FloatArray, stall: IntArray, 
         else:
             keep[i] = True
     return live[keep]
+
+
+@_jit
+def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: float) -> FloatArray:
+    """Distances ``(n, k)`` of query rows ``coords`` ``(n, D)`` to the rows ``data[sidx]`` (``sidx``
+    ``(n, k)``; ``data.shape[0]`` = not found), ``inf`` where not found or at least ``sqrt(d_max)``
+    (the squared differences summed in column order, as the k-d tree does)."""
+    n, k = sidx.shape
+    out = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            r = sidx[i, j]
+            if r >= data.shape[0]:
+                out[i, j] = np.inf
+                continue
+            acc = 0.0
+            for d in range(coords.shape[1]):
+                e = coords[i, d] - data[r, d]
+                acc += e * e
+            out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
+    return out
+
+
+@_jit
+def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, owner: IntArray,
+                   m: int, n_samples: int) -> tuple[IntArray, FloatArray]:
+    """kde._merge: the ``m`` nearest distinct samples ``(k, m)`` of each query from the tree answers
+    ``dist``, ``sidx`` ``(nq, kq)`` of its variants (``qowner`` ``(nq,)``; rows ``owner`` ``(rows,)``
+    of ``n_samples`` samples),
+    each sample at its smallest distance, ordered by distance and then sample index; index 0 and
+    log weight ``-inf`` where missing."""
+    out_idx = np.zeros((k, m), dtype=np.int64)
+    out_logw = np.full((k, m), -np.inf)
+    seen = np.zeros(n_samples, dtype=np.bool_)
+    order = np.argsort(qowner, kind="mergesort")
+    starts = np.searchsorted(qowner[order], np.arange(k + 1))
+    kq = dist.shape[1]
+    for i in range(k):
+        rows = order[starts[i]:starts[i + 1]]
+        d2 = np.empty(rows.shape[0] * kq)
+        so = np.empty(rows.shape[0] * kq, dtype=np.int64)
+        n = 0
+        for r in rows:
+            for j in range(kq):
+                if math.isfinite(dist[r, j]):
+                    d2[n] = dist[r, j] ** 2
+                    so[n] = owner[sidx[r, j]]
+                    n += 1
+        d2, so = d2[:n], so[:n]
+        by_sample = np.argsort(so, kind="mergesort")
+        by_distance = by_sample[np.argsort(d2[by_sample], kind="mergesort")]
+        got = 0
+        for t in by_distance:
+            s = so[t]
+            if seen[s]:
+                continue
+            seen[s] = True
+            if got < m:
+                out_idx[i, got] = s
+                out_logw[i, got] = -0.5 * d2[t]
+                got += 1
+        for t in range(n):
+            seen[so[t]] = False
+    return out_idx, out_logw
+
+
+@_jit
+def _unit_canonical(q: FloatArray) -> None:
+    """kde.normalise_quats of one quaternion ``(4,)`` in place: divide by the norm, then ``w >= 0``."""
+    nrm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-300)
+    for a in range(4):
+        q[a] = q[a] / nrm
+    if q[3] < 0.0:
+        for a in range(4):
+            q[a] = -q[a]
+
+
+@_jit
+def sample_motions(idx: IntArray, logw: FloatArray, u: FloatArray, z: FloatArray, samples: FloatArray,
+                   bandwidth: FloatArray, frames: FloatArray, has_frame: bool) -> FloatArray:
+    """One factor's part of kdef's proposals: FactorDensity.sample (``u`` ``(K, n)`` uniforms,
+    ``z`` ``(K, n, 7)`` normals, drawn by the caller in that order) mapped back to object motions
+    ``G y G^-1`` with the factor frames ``frames`` ``(K, 7)`` where ``has_frame``; returns ``(K, n, 7)``
+    (features.unconjugate + to_vectors, quaternions with ``w >= 0``).  ``samples`` ``(M, 7)`` are the
+    factor's outputs, ``idx``, ``logw`` ``(K, m)`` its neighbours."""
+    k, m = idx.shape
+    n = u.shape[1]
+    out = np.empty((k, n, 7))
+    cdf = np.empty(m)
+    y = np.empty(7)
+    tmp = np.empty(7)
+    gi = np.empty(4)
+    for i in range(k):
+        top = -np.inf
+        for j in range(m):
+            if math.isfinite(logw[i, j]) and logw[i, j] > top:
+                top = logw[i, j]
+        shift = top if math.isfinite(top) else 0.0
+        tot = 0.0
+        for j in range(m):
+            w = math.exp(logw[i, j] - shift) if math.isfinite(logw[i, j]) else 0.0
+            cdf[j] = w
+            tot += w
+        div = tot if tot > 0.0 else 1.0
+        acc = 0.0
+        for j in range(m):
+            acc += cdf[j]
+            cdf[j] = acc / div
+        for s in range(n):
+            pick = 0
+            for j in range(m):
+                if cdf[j] <= u[i, s]:
+                    pick += 1
+            pick = min(pick, m - 1)
+            row = samples[idx[i, pick]]
+            for a in range(7):
+                y[a] = row[a] + z[i, s, a] * bandwidth[a]
+            _unit_canonical(y[3:7])
+            if has_frame:
+                # from_vectors (re-normalised), then G (y G^-1): features.unconjugate
+                g = frames[i]
+                nrm = max(math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6]), 1e-300)
+                for a in range(3, 7):
+                    y[a] = y[a] / nrm
+                gi[0], gi[1], gi[2], gi[3] = -g[3], -g[4], -g[5], g[6]
+                _qrot(gi, g[0:3], tmp[0:3])  # G^-1 = (-qrot(q*, p), q*)
+                for a in range(3):
+                    tmp[a] = -tmp[a]
+                _qrot(y[3:7], tmp[0:3], tmp[3:6])  # y G^-1
+                p0, p1, p2 = y[0] + tmp[3], y[1] + tmp[4], y[2] + tmp[5]
+                _qmul(y[3:7], gi, tmp[0:4])
+                tmp[4], tmp[5], tmp[6] = p0, p1, p2
+                _qrot(g[3:7], tmp[4:7], out[i, s, 0:3])
+                for a in range(3):
+                    out[i, s, a] = g[a] + out[i, s, a]
+                _qmul(g[3:7], tmp[0:4], out[i, s, 3:7])
+                if out[i, s, 6] < 0.0:
+                    for a in range(3, 7):
+                        out[i, s, a] = -out[i, s, a]
+            else:
+                for a in range(7):
+                    out[i, s, a] = y[a]
+    return out
+
+
+@_jit_gil
+def de_run(
+    pop: FloatArray,
+    rng: np.random.Generator,
+    generations: int,
+    crossover: float,
+    weight: float,
+    tol: float,
+    patience: int,
+    vpos: FloatArray,
+    vquat: FloatArray,
+    const: FloatArray,
+    yscale: FloatArray,
+    frames: FloatArray,
+    has_frame: NDArray[np.bool_],
+    active: NDArray[np.bool_],
+    contact: bool,
+    obj: FloatArray,
+    finger: FloatArray,
+    outline: FloatArray,
+    kinds: IntArray,
+    rots: FloatArray,
+    centres: FloatArray,
+    dims: FloatArray,
+    radius: float,
+    tol_contact: float,
+    fast_exp: bool,
+) -> FloatArray:
+    """The whole differential evolution of kdef's ``_maximise_compiled`` in one call: ``pop``
+    ``(K, P, 7)`` (normalised in place), then per generation :func:`trials`, :func:`evaluate` and
+    :func:`select` with the random numbers drawn from ``rng`` by numba's Generator, which gives the
+    numbers numpy's gives for the same calls and advances the caller's generator alike.  Returns the
+    best candidate of each problem ``(K, 7)``."""
+    k, p, dim = pop.shape
+    normalise(pop)
+    val = evaluate(pop, np.arange(k), vpos, vquat, const, yscale, frames, has_frame, active, contact, obj,
+                   finger, outline, kinds, rots, centres, dims, radius, tol_contact, fast_exp)
+    best = np.empty(k)
+    for i in range(k):
+        b = val[i, 0]
+        for j in range(1, p):
+            if val[i, j] > b:
+                b = val[i, j]
+        best[i] = b
+    stall = np.zeros(k, dtype=np.int64)
+    live = np.arange(k)
+    for _gen in range(generations):
+        n = live.shape[0]
+        r1 = rng.integers(1, p, size=(n, p))
+        r2 = rng.integers(1, p - 1, size=(n, p))
+        r3 = rng.integers(1, p - 2, size=(n, p))
+        cross = rng.random((n, p, dim))
+        forced = rng.integers(0, dim, size=(n, p))
+        trial = trials(pop, live, r1, r2, r3, cross, forced, crossover, weight)
+        tval = evaluate(trial, live, vpos, vquat, const, yscale, frames, has_frame, active, contact, obj, finger,
+                        outline, kinds, rots, centres, dims, radius, tol_contact, fast_exp)
+        live = select(pop, val, best, stall, live, trial, tval, tol, patience)
+        if live.shape[0] == 0:
+            break
+    out = np.empty((k, dim))
+    for i in range(k):
+        arg = 0
+        for j in range(1, p):
+            if val[i, j] > val[i, arg]:
+                arg = j
+        for d in range(dim):
+            out[i, d] = pop[i, arg, d]
+    return out

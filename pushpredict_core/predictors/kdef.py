@@ -88,9 +88,12 @@ DEFAULT_FALL_RATE_DEG = 6.0
 MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
+#: ``fast`` (default): ``compiled`` with the k-d tree in the principal subspace the factor's rows span
+#: (``FactorDensity.neighbours(fast=True)``), a compiled merge of its answers and the kernel
+#: sums' exponentials vectorised (``compiled.exp_sum``), the same predictions to rounding;
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
 #: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
-ENGINES = ("compiled", "numpy")
+ENGINES = ("fast", "compiled", "numpy")
 
 
 def _check_scales(name: str, scales: object) -> None:
@@ -142,7 +145,7 @@ class _KernelPredictor(Predictor):
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
         fall_rate_deg: float | None = None,
-        engine: str = "compiled",
+        engine: str = "fast",
     ) -> None:
         self.param = param
         self.H = H
@@ -325,7 +328,7 @@ class _KernelPredictor(Predictor):
         out = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
             x = factor_inputs(inputs, name, self.param)
-            idx, logw = f.neighbours(x)
+            idx, logw = f.neighbours(x, fast=self.engine == "fast")
             out.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         return out
 
@@ -351,7 +354,17 @@ class _KernelPredictor(Predictor):
         """``n`` object-motion candidates ``(K, n, D)`` drawn from the active factors."""
         k = active.shape[0]
         draws = []
+        fast = self.engine == "fast" and self.param != "euler"
+        if fast:
+            from pushpredict_core import compiled as cc
         for f, frame, idx, logw in q:
+            if fast:
+                # FactorDensity.sample's random numbers, drawn the same way, and its maths compiled
+                u = rng.random((idx.shape[0], n))
+                z = rng.standard_normal((idx.shape[0], n, f.Y_.shape[1]))
+                gv = np.zeros((k, 7)) if frame is None else np.concatenate([frame.p, frame.q], axis=1)
+                draws.append(cc.sample_motions(idx, logw, u, z, f.Y_, f.y_space_.bandwidth, gv, frame is not None))
+                continue
             y = f.sample(idx, logw, n, rng)
             if frame is None:
                 draws.append(y)
@@ -414,7 +427,7 @@ class _KernelPredictor(Predictor):
         return from_vectors(best, self.param), conf
 
     def _compiled_ok(self) -> bool:
-        return self.engine == "compiled" and self.param != "euler" and _shape_parts(self.shape_) is not None
+        return self.engine in ("compiled", "fast") and self.param != "euler" and _shape_parts(self.shape_) is not None
 
     def _maximise_compiled(
         self, init: FloatArray, prepared: list[Any], act: NDArray[np.bool_], obj: Pose, finger_next: FloatArray,
@@ -442,14 +455,20 @@ class _KernelPredictor(Predictor):
         fin = np.ascontiguousarray(finger_next, dtype=np.float64)
         outline = self._outline()
         act_c = np.ascontiguousarray(act)
+        fast_exp = self.engine == "fast"
 
         def objective(c: FloatArray, rows: NDArray[np.int64]) -> FloatArray:
             return cc.evaluate(c, rows, vpos, vquat, const, yscale, frames, has_frame, act_c,
                                bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
-                               float(self.finger_radius), float(self.contact_tolerance))
+                               float(self.finger_radius), float(self.contact_tolerance), fast_exp)
 
         st = self.de_settings
         pop = np.array(init, dtype=np.float64)
+        if fast_exp:  # engine "fast": the generation loop compiled too, the same random numbers
+            return cc.de_run(pop, rng, int(st.generations), float(st.crossover), float(st.weight), float(st.tol),
+                             int(st.patience), vpos, vquat, const, yscale, frames, has_frame, act_c,
+                             bool(self.contact_constraint), objv, fin, outline, kinds, rots, centres, dims,
+                             float(self.finger_radius), float(self.contact_tolerance), True)
         cc.normalise(pop)
         _k, p, dim = pop.shape
         val = objective(pop, np.arange(k))

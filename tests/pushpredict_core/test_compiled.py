@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from sliding_block import sliding_episodes
@@ -94,6 +96,96 @@ def test_compiled_rollouts_equal_numpy_rollouts(name: str, data) -> None:
         m.engine = engine
         out[engine] = m.rollout(fp, fq, op, oq, rng=3)
     for a, b in zip(out["numpy"], out["compiled"], strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+
+
+def test_exp_sum_matches_math_exp() -> None:
+    """The vectorised exponentials: within 1 ulp per term of math.exp; -inf and below -700 give 0."""
+    rng = np.random.default_rng(4)
+    s = np.concatenate([-rng.random(997) * 60.0, [0.0, -np.inf, -701.0]])
+    mx = float(s.max())
+    ref = math.fsum(math.exp(v - mx) for v in s[:-2])
+    buf = (np.empty(s.size), np.empty(s.size), np.empty(s.size, dtype=np.int64))
+    assert abs(cc.exp_sum(s, mx, *buf) - ref) <= 1e-15 * ref
+    for v in (-1e-300, -0.5, -0.3465, -0.3466, -1.0, -37.0, -699.0):
+        one = np.array([v])
+        assert abs(cc.exp_sum(one, 0.0, *[b[:1] for b in buf]) - math.exp(v)) <= 2.3e-16 * math.exp(v)
+
+
+@pytest.mark.parametrize("name", ["KDEF-GA", "KDE-GA"])
+def test_compiled_proposals_match_numpy_proposals(name: str, data) -> None:
+    """The fast engine's proposals (compiled.sample_motions: FactorDensity.sample + unconjugate) are
+    the numpy engine's from the same random numbers, a factor without samples included."""
+    train, test = data
+    m = make_predictor(name, **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    t = 4
+    q, active, _conf = m._prepare(Pose(fp[:, t], fq[:, t]), Pose(fp[:, t + 1], fq[:, t + 1]), Pose(op, oq))
+    f, g, idx, lw = q[-1]
+    lw = lw.copy()
+    lw[1] = -np.inf  # no relevant sample: the first slot's output
+    q[-1] = (f, g, idx, lw)
+    active[1, -1] = name == "KDE-GA"
+    out = {}
+    for engine in ("numpy", "fast"):
+        m.engine = engine
+        out[engine] = m._proposals(q, active, 16, np.random.default_rng(5))
+    np.testing.assert_allclose(out["fast"], out["numpy"], rtol=0, atol=1e-12)
+
+
+def test_de_run_draws_what_the_python_loop_draws(data) -> None:
+    """compiled.de_run (numba's Generator inside) = the generation loop in Python: the same best
+    candidates, and the caller's generator left in the same state."""
+    train, test = data
+    m = make_predictor("KDEF-GA", **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    t = 6
+    finger, finger_next, obj = Pose(fp[:, t], fq[:, t]), Pose(fp[:, t + 1], fq[:, t + 1]), Pose(op, oq)
+    q, active, _conf = m._prepare(finger, finger_next, obj)
+    init = m._proposals(q, active, m.population, np.random.default_rng(2))
+    prepared = [(f, g, idx, f.prepare(idx, lw)) for f, g, idx, lw in q]
+    out, after = {}, {}
+    for engine in ("compiled", "fast"):
+        m.engine = engine
+        rng = np.random.default_rng(9)
+        out[engine] = m._maximise_compiled(init, prepared, active, obj, finger_next.p, rng)
+        after[engine] = rng.random(3)
+    np.testing.assert_allclose(out["fast"], out["compiled"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(after["fast"], after["compiled"])
+
+
+@pytest.mark.parametrize("m", [3, 6, 9])
+def test_merge_variants_matches_kde_merge(m: int) -> None:
+    """The compiled merge of query variants = kde._merge, ties (equal distances) and missing rows included."""
+    from pushpredict_core.kde import _merge
+
+    rng = np.random.default_rng(m)
+    k, kq = 5, 6
+    qowner = np.array([0, 1, 2, 3, 4, 1, 3, 3])
+    owner = np.array([0, 1, 2, 3, 4, 5, 6, 7, 0, 2, 5, 7])  # rows 8-11 are sign copies
+    dist = np.sort(rng.integers(1, 4, (8, kq)).astype(float), axis=1)
+    dist[0, -2:] = np.inf
+    sidx = rng.integers(0, 12, (8, kq))
+    sidx[0, -2:] = 12  # not found
+    ref = _merge(k, qowner, dist, sidx, owner, m)
+    got = cc.merge_variants(k, qowner, dist, sidx, owner, m, 8)
+    np.testing.assert_array_equal(got[0], ref[0])
+    np.testing.assert_array_equal(got[1], ref[1])
+
+
+@pytest.mark.parametrize("name", ["KDEF-GA", "KDEF-G", "KDE-GA"])
+def test_fast_rollouts_equal_numpy_rollouts(name: str, data) -> None:
+    """Same settings, same seed: the fast engine (projected tree, vectorised exp) predicts what the
+    numpy reference predicts."""
+    train, test = data
+    m = make_predictor(name, **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    out = {}
+    for engine in ("numpy", "fast"):
+        m.engine = engine
+        out[engine] = m.rollout(fp, fq, op, oq, rng=3)
+    assert m.factors_[0].ptree_ is not None  # the first factor's planar rows were projected
+    for a, b in zip(out["numpy"], out["fast"], strict=True):
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
 
 
