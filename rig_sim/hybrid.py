@@ -271,7 +271,9 @@ class _Hybrid(ResidualKernel):
         return self.tuning.to_dict()
 
     def _physics(self, rate_hz: float) -> PhysicsPredictor:
-        return PhysicsPredictor(rate_hz=rate_hz, **self.tuning.to_dict())
+        # the step engine is the rig's scene: ``auto`` means ``rig`` here (``mcube`` is refused)
+        tuning = {**self.tuning.to_dict(), "scene": "rig"}
+        return PhysicsPredictor(rate_hz=rate_hz, **tuning)
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -279,6 +281,9 @@ class _Hybrid(ResidualKernel):
             self.tuning.check()
         except ValidationError as exc:
             raise ValidationError(f"{self.name}: {exc}") from exc
+        if self.tuning.scene == "mcube":
+            raise ValidationError(f"{self.name}: scene 'mcube' is not supported by the hybrid's step engine "
+                                  "(the rig's scene only: 'auto' or 'rig')")
 
     def _fit(self, episodes: list[Episode]) -> None:
         """Tune the engine as ``physics`` does, then learn the residuals of its proposals."""

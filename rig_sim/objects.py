@@ -169,17 +169,19 @@ class ObjectBody:
     shape : the object's geometry.
     physics : true mass, centre-of-mass offset, friction and restitution.
     visual : PyBullet visual shape id, or -1 for none (no rendering needed).
+    collision : PyBullet collision shape id (object frame) to use instead of
+        :func:`collision_shape` of ``shape`` (the mass properties stay ``shape``'s).
     """
 
     def __init__(
-        self, client: Any, shape: Shape, physics: ObjectPhysics, *, visual: int = -1
+        self, client: Any, shape: Shape, physics: ObjectPhysics, *, visual: int = -1, collision: int | None = None
     ) -> None:
         self.client = client
         self.shape = shape
         self.physics = physics
         self.mass_props = mass_properties(shape, physics.mass, physics.com_offset)
         mp = self.mass_props
-        col = collision_shape(client, shape)
+        col = collision_shape(client, shape) if collision is None else collision
         self.body = int(
             client.createMultiBody(
                 baseMass=mp.mass,

@@ -238,7 +238,9 @@ def test_cli_trains_evaluates_and_refuses_bad_settings(data: list[Episode], tmp_
 #: (rig_sim.predictor.PhysicsTuning, shared with ``physics``), captured from that code.
 DEFAULT_SETTINGS = {
     "grid": "quick", "lateral_friction": None, "spinning_friction": None, "rolling_friction": None,
-    "restitution": None, "tune_episodes": 8, "seed": 0, "estimator": "mean", "prior_weight": 2.0,
+    "restitution": None, "tune_episodes": 8, "seed": 0,
+    "scene": "auto", "surface_friction": None, "pusher_friction": None,  # added with the MCube scene
+    "estimator": "mean", "prior_weight": 2.0,
     "resync_tol": 0.0,  # added after the v1 model file below (which loads with this default)
     "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
     "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
@@ -253,7 +255,8 @@ CUSTOM = {
     "prior_weight": 3.0, "m_max": 30, "bandwidths": "rule-of-thumb",
 }
 MODELS = Path(__file__).parents[1] / "data" / "models"
-TUNING = ("grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution", "tune_episodes", "seed")
+TUNING = ("grid", "lateral_friction", "spinning_friction", "rolling_friction", "restitution", "tune_episodes", "seed",
+          "scene", "surface_friction", "pusher_friction")
 
 
 def test_the_flat_settings_interface_is_unchanged() -> None:
@@ -272,7 +275,7 @@ def test_the_hybrid_tunes_its_engine_with_the_physics_baselines_tuning_settings(
     assert isinstance(hyb.tuning, PhysicsTuning) and hyb.tuning == phys.tuning == PhysicsTuning(**tuning)
     assert make_predictor("HYBRID-KDEF-GA").tuning == PhysicsTuning()
     engine = hyb._physics(30.0)
-    assert engine.tuning == hyb.tuning and engine.rate_hz == 30.0
+    assert engine.tuning == replace(hyb.tuning, scene="rig") and engine.rate_hz == 30.0  # its step engine's scene
     assert {k: DEFAULT_SETTINGS[k] for k in TUNING} == PhysicsTuning().to_dict()  # one set of defaults
 
 
@@ -280,7 +283,9 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     """tests/data/models/hybrid-kdef-ga-v1.npz was written by the code before PhysicsTuning (see the README there)."""
     m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
     assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM}
-    assert {**meta["settings"], "resync_tol": 0.0} == m.get_settings()  # the file predates resync_tol
+    # the file predates resync_tol and the MCube scene's settings
+    assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
+            "pusher_friction": None} == m.get_settings()
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],

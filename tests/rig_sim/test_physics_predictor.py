@@ -93,14 +93,18 @@ DEFAULT_SETTINGS = {"grid": "quick", "lateral_friction": None, "spinning_frictio
 CUSTOM = {"grid": "smoke", "lateral_friction": [0.3, 0.6], "spinning_friction": [0.01],
           "rolling_friction": [0.001], "restitution": [0.0], "tune_episodes": 1, "rate_hz": 15.0, "seed": 3}
 MODELS = Path(__file__).parents[1] / "data" / "models"
+#: The settings added with the MCube scene, after the old ones, and their defaults.
+NEW_SETTINGS = {"scene": "auto", "surface_friction": None, "pusher_friction": None}
 
 
 def test_the_flat_settings_interface_is_unchanged() -> None:
-    assert get_predictor_class("physics").setting_names() == SETTING_NAMES
+    """The old settings keep their names, order and defaults; the MCube scene's follow them."""
+    names = [*SETTING_NAMES, *NEW_SETTINGS]
+    assert get_predictor_class("physics").setting_names() == names
     default = make_predictor("physics").get_settings()
-    assert default == DEFAULT_SETTINGS and list(default) == SETTING_NAMES
+    assert default == {**DEFAULT_SETTINGS, **NEW_SETTINGS} and list(default) == names
     custom = make_predictor("physics", **CUSTOM).get_settings()
-    assert custom == CUSTOM and list(custom) == SETTING_NAMES
+    assert custom == {**CUSTOM, **NEW_SETTINGS} and list(custom) == names
 
 
 def test_the_tuning_settings_are_one_physics_tuning_object() -> None:
@@ -124,7 +128,8 @@ def test_the_tuning_settings_are_one_physics_tuning_object() -> None:
 def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identically() -> None:
     """tests/data/models/physics-v1.npz was written by the code before PhysicsTuning (see the README there)."""
     m, meta = load_model(MODELS / "physics-v1.npz")
-    assert isinstance(m, PhysicsPredictor) and m.get_settings() == CUSTOM == meta["settings"]
+    assert isinstance(m, PhysicsPredictor) and m.get_settings() == {**CUSTOM, **NEW_SETTINGS}
+    assert meta["settings"] == CUSTOM and m.scene_ == "rig"  # a file from before the scenes: the rig's
     with np.load(MODELS / "physics-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"])
