@@ -254,7 +254,8 @@ def replay_mcube(
         raise ValidationError(f"replay_mcube.rate_hz must be positive, got {rate_hz}")
     sub = 1.0 / (rate_hz * ph.time_step)
     if abs(sub - round(sub)) > 1e-6:
-        raise ValidationError(f"replay_mcube.rate_hz {rate_hz:g} does not divide the physics rate {1 / ph.time_step:g} Hz")
+        raise ValidationError(
+            f"replay_mcube.rate_hz {rate_hz:g} does not divide the physics rate {1 / ph.time_step:g} Hz")
     n_sub = round(sub)
     n = fp.shape[0]
     raw_p, raw_q = np.zeros((n, 3)), np.zeros((n, 4))

@@ -179,7 +179,8 @@ class PhysicsTuning:
             self.search_grid(scene)
         if self.scene != "auto":
             other = "mcube" if self.scene == "rig" else "rig"
-            wrong = [k for k in SCENE_PARAMS[other] if k not in SCENE_PARAMS[self.scene] and getattr(self, k) is not None]
+            own = SCENE_PARAMS[self.scene]
+            wrong = [k for k in SCENE_PARAMS[other] if k not in own and getattr(self, k) is not None]
             if wrong:
                 raise ValidationError(f"{wrong[0]} is a setting of the {other} scene, not of scene {self.scene!r}")
         if not (_is_int(self.tune_episodes) and self.tune_episodes >= 1):
