@@ -305,6 +305,10 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
     # physics has no finger_radius setting: its replay takes the radius from the pushes' params (tested in rig_sim)
     assert {c.settings.get("finger_radius") for c in r1 if c.variant.name not in ("static", "physics")} == {0.0047}
     assert any(c.variant.name == "physics" for c in r1)
+    # physics replays the real pushes in the MCube scene (rig_sim.mcube), named in its cells (not the rig's
+    # scene of earlier runs); the hybrid's step engine stays the rig's
+    for c in [*cells, *r1]:
+        assert c.settings.get("scene") == ("mcube" if c.variant.name == "physics" else None), c.variant
 
 
 # -- cells: ids kept from the task dicts of the old runner ----------------------------------------
