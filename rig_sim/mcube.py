@@ -45,17 +45,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig_sim.quiet import c_stdout_silenced
-
-with c_stdout_silenced():
-    import pybullet
-    from pybullet_utils.bullet_client import BulletClient
-
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.push import RECORD_HZ
 from pushpredict_core.shapes import Mesh, Shape
 from pushpredict_core.transforms import check_positions, check_quaternions
 from rig_sim.objects import ObjectBody
+from rig_sim.quiet import c_stdout_silenced
 from rig_sim.world import ObjectPhysics, PhysicsConfig
 
 FloatArray = NDArray[np.float64]
@@ -144,6 +139,12 @@ class MCubeScene:
     ) -> None:
         if not (0.0 < pusher_radius <= 0.1):
             raise ValidationError(f"mcube: pusher_radius must be in (0, 0.1] m, got {pusher_radius!r}")
+        # here, not at import: loading the physics predictor starts no engine (and prints no banner)
+        with c_stdout_silenced():
+            import pybullet
+            from pybullet_utils.bullet_client import BulletClient
+
+        self._error: Any = pybullet.error
         ph = physics if physics is not None else MCUBE_PHYSICS
         self.dt = ph.time_step
         self.shape = shape
@@ -187,7 +188,7 @@ class MCubeScene:
         if getattr(self, "client", None) is not None:
             try:
                 self.client.disconnect()
-            except pybullet.error:
+            except self._error:
                 pass
             self.client = None
 
