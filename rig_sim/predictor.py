@@ -88,7 +88,7 @@ MCUBE_GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
     },
     "full": {
         "surface_friction": (0.08, 0.12, 0.18, 0.25, 0.35, 0.5),
-        "pusher_friction": (0.1, 0.2, 0.35, 0.6),
+        "pusher_friction": (0.1, 0.2, 0.35, 0.6, 1.0),
         "spinning_friction": (0.0, 0.002),
         "rolling_friction": (0.0,),
         "restitution": (0.0, 0.3),
