@@ -373,7 +373,8 @@ def _build(name: str, prof: Profile, seed: int) -> Experiment:
             train_key="polyflap-down",
         )
     if name == "R1":
-        # physics replays the recorded pusher (its 4.7 mm radius) in PyBullet, tuned per training fold
+        # physics replays the recorded pusher in PyBullet's MCube scene (rig_sim.mcube: a 4.7 mm vertical
+        # cylinder, the objects' real masses; the cells name scene "mcube"), tuned per training fold
         return Experiment("R1", "real MIT MCube pushes, per shape", (*gv, *HYBRID_VARIANTS), real=True)
     if name == "R2":
         # physics is tuned on the other shapes' pushes (their friction on the same surface) and the hybrid
