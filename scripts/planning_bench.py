@@ -143,9 +143,31 @@ def main() -> int:
         yaw = yaw0 + rng.uniform(-np.pi / 3, np.pi / 3)
         goals.append((yaw0, Goal(x=x0 + d * np.cos(a), y=y0 + d * np.sin(a), yaw=yaw, tol_pos=0.02,
                                  tol_yaw=np.radians(10.0))))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
+
+    def summary(per: list[dict[str, Any]]) -> dict[str, Any]:
+        times = [t for r in per for t in r["plan_s"]]
+        return {
+            "goals_done": len(per),
+            "success": float(np.mean([r["success"] for r in per])),
+            "pushes": float(np.mean([r["pushes"] for r in per])),
+            "final_e_pos_m": float(np.median([r["e_pos"] for r in per])),
+            "median_plan_s": float(np.median(times)) if times else 0.0,
+            "per_goal": per,
+        }
+
+    def write(complete: bool) -> None:
+        """planning.json after every goal (a stopped run keeps the goals it finished)."""
+        tmp = out / ".planning.json.tmp"
+        tmp.write_text(json.dumps({"object": shape.kind, "goals": args.goals, "budget": args.budget,
+                                   "candidates": args.candidates, "symmetric_faces": args.symmetric_faces,
+                                   "seed": args.seed, "complete": complete, "results": results}, indent=1))
+        tmp.replace(out / "planning.json")
+
     for name, predictor in rows.items():
-        per = []
+        per: list[dict[str, Any]] = []
         for yaw0, goal in tqdm(goals, desc=f"plan {name}", unit="goal"):
             x0, y0 = world.protocol.object_xy
             state = {"p": np.array([x0, y0, z0]), "q": np.array([0.0, 0.0, np.sin(yaw0 / 2), np.cos(yaw0 / 2)])}
@@ -168,21 +190,9 @@ def main() -> int:
                         "predicted": [[*p.predicted_pos[-1].tolist(), *p.predicted_quat[-1].tolist()]
                                       for p in ep.plans],
                         "observed": [[*o[0].tolist(), *o[1].tolist()] for o in ep.observed]})
-        times = [t for r in per for t in r["plan_s"]]
-        results[name] = {
-            "success": float(np.mean([r["success"] for r in per])),
-            "pushes": float(np.mean([r["pushes"] for r in per])),
-            "final_e_pos_m": float(np.median([r["e_pos"] for r in per])),
-            "median_plan_s": float(np.median(times)) if times else 0.0,
-            "per_goal": per,
-        }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / ".planning.json.tmp"
-    tmp.write_text(json.dumps({"object": shape.kind, "goals": args.goals, "budget": args.budget,
-                               "candidates": args.candidates, "symmetric_faces": args.symmetric_faces,
-                               "seed": args.seed, "results": results}, indent=1))
-    tmp.replace(out / "planning.json")
+            results[name] = summary(per)
+            write(complete=False)
+    write(complete=True)
     if "learned" in results:
         plot(results["learned"]["per_goal"][:3], shape, world.protocol.object_xy, z0, out / "planning.png")
         print(f"picture: {out / 'planning.png'}")
