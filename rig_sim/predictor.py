@@ -30,9 +30,9 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,7 @@ from pushpredict_core.features import Pose
 from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.base import Predictor, register
 from pushpredict_core.push import RECORD_HZ
+from pushpredict_core.settings import Settings
 from rig_sim.mcube import MCUBE_PHYSICS, MCubePhysics, mcube_mass, replay_mcube
 from rig_sim.replay import replay
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, WorldConfig, load_world
@@ -109,7 +110,7 @@ def _is_int(v: Any) -> bool:
 
 
 @dataclass(frozen=True)
-class PhysicsTuning:
+class PhysicsTuning(Settings):
     """How the engine's friction and restitution are tuned: a grid search on the first training pushes.
 
     The one owner of these settings; the ``physics`` baseline (:class:`PhysicsPredictor`) and the
@@ -145,25 +146,7 @@ class PhysicsTuning:
     surface_friction: Sequence[float] | None = None
     pusher_friction: Sequence[float] | None = None
 
-    @classmethod
-    def names(cls) -> tuple[str, ...]:
-        """The setting names, in the order of the fields."""
-        return tuple(f.name for f in fields(cls))
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any], *, base: PhysicsTuning | None = None) -> PhysicsTuning:
-        """Settings from ``values`` by name, the others from ``base`` (default: the defaults above).
-
-        Unknown names are refused; the values are not checked here (see :meth:`check`).
-        """
-        unknown = sorted(set(values) - set(cls.names()))
-        if unknown:
-            raise ValidationError(f"physics tuning: unknown setting(s) {unknown} (allowed: {list(cls.names())})")
-        return replace(base, **values) if base is not None else cls(**values)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The settings by name, values as stored."""
-        return {name: getattr(self, name) for name in self.names()}
+    label: ClassVar[str] = "physics tuning"
 
     def check(self) -> PhysicsTuning:
         """Validate every setting (:meth:`search_grid` included); returns ``self``.
