@@ -182,7 +182,7 @@ def test_node_configs_runtime_fields() -> None:
     }
     assert PlannerConfig.runtime() == {
         "prefer", "candidates", "iterations", "max_budget", "workspace_radius", "pose_timeout", "cone_deg",
-        "axis_deg", "axis_frame",
+        "axis_deg", "axis_frame", "symmetric_faces",
     }
     assert ArmDriverConfig.runtime() == {"speed", "still_time", "watchdog_timeout", "episode_wait",
                                          "publish_object_pose"}
