@@ -32,7 +32,8 @@ from rig_sim.predictor import PhysicsPredictor, is_mcube, resolve_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 BAG = ROOT / "bags" / "mit-abs-sample.mcap"
-MIT_OBJ = ROOT.parent / "shared" / "data" / "mit-push" / "obj"
+#: the sample's meshes and URDFs, as shipped with the repository (a copy of ../shared/data/mit-push/obj)
+MIT_OBJ = ROOT / "tests" / "data" / "mit-push" / "obj"
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +48,6 @@ def _params(ep: Episode, **kw: float) -> MCubePhysics:
 
 
 # ------------------------------------------------------------------ the set-up's facts
-@pytest.mark.skipif(not MIT_OBJ.is_dir(), reason="the MIT sample's obj/ folder is not here")
 def test_the_masses_are_the_urdfs_ixx_and_the_pusher_is_tip_obj() -> None:
     """The URDFs' <mass> is a placeholder (the half thickness); ixx is the mass: with it, each
     mesh's uniform-density inertia about z is the URDF's iyy within 1 %, at a steel's density."""
