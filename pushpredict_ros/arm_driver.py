@@ -47,6 +47,7 @@ from pushpredict_ros import common as C
 from pushpredict_ros.backends import backend_settings, make_backend
 from pushpredict_ros.backends.base import ArmBackend, LimitError, Limits, Sample, parse_vector
 from pushpredict_ros.conversions import pose_stamped, sec_to_stamp
+from pushpredict_ros.outbox import Outbox
 from pushpredict_ros.params import (
     NodeConfig,
     check_choice,
@@ -57,9 +58,14 @@ from pushpredict_ros.params import (
     setting,
     watch_config,
 )
+from pushpredict_ros.watchdog import PushWatchdog
 
 #: Largest seed of the fake backend's object placements (numpy takes any int >= 0; int64 here).
 MAX_SEED = 2**63 - 1
+#: s between two checks of the push watchdog.
+_WATCHDOG_PERIOD_S = 0.1
+#: s a finished push waits for its queued samples and events to be published.
+_FLUSH_TIMEOUT_S = 10.0
 #: Why the arm's limits are read at start-up only.
 _SAFETY = "the arm's safety limits are fixed while it runs; restart the driver to change them"
 
@@ -216,7 +222,9 @@ class ArmDriver(Node):
         self._count = 0
         self._busy = threading.Lock()
         self._moving = False
-        self._last_sample_wall = time.monotonic()
+        self._idle_lock = threading.Lock()
+        self._watchdog = PushWatchdog(cfg.watchdog_timeout, period=_WATCHDOG_PERIOD_S)
+        self._outbox = Outbox("arm_driver-publish", lambda text: self.get_logger().error(text))
         self._watchdog_reason = ""
         self._episode_index: dict[str, int] = {}
         self._episode_cv = threading.Condition()
@@ -238,7 +246,7 @@ class ArmDriver(Node):
         reentrant = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
         self.create_timer(1.0 / cfg.state_rate, self._publish_idle, callback_group=timers)
-        self.create_timer(0.1, self._watchdog, callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(_WATCHDOG_PERIOD_S, self._check_watchdog, callback_group=MutuallyExclusiveCallbackGroup())
         self._action = ActionServer(
             self,
             ExecutePush,
@@ -286,7 +294,6 @@ class ArmDriver(Node):
 
     # -- publishing ------------------------------------------------------------------------
     def _publish_sample(self, s: Sample) -> None:
-        self._last_sample_wall = time.monotonic()
         stamp = sec_to_stamp(s.t)
         if s.joint_pos.size:
             names = self._joint_names[: s.joint_pos.size]
@@ -331,24 +338,44 @@ class ArmDriver(Node):
             )
 
     def _publish_idle(self) -> None:
-        if self._moving:
-            return
-        try:
-            self._publish_sample(self.backend.sample())
-        except PushPredictError as exc:
-            self.get_logger().warning(f"state: {exc}", throttle_duration_sec=5.0)
+        # Under the lock a push start waits for: no idle sample is queued after a push's first.
+        with self._idle_lock:
+            if self._moving:
+                return
+            try:
+                self._outbox.put(self._publish_sample, self.backend.sample())
+            except PushPredictError as exc:
+                self.get_logger().warning(f"state: {exc}", throttle_duration_sec=5.0)
 
     def _event(self, **fields: Any) -> None:
-        self.pub_event.publish(String(data=json.dumps(fields)))
+        """Queue a push event, in order with the samples (see :class:`Outbox`)."""
+        self._outbox.put(self.pub_event.publish, String(data=json.dumps(fields)))
+
+    def _flush(self) -> None:
+        """Wait until the push's samples and events are published (before the action result)."""
+        if not self._outbox.flush(_FLUSH_TIMEOUT_S):
+            self.get_logger().error(
+                f"publishing: {self._outbox.backlog()} messages still queued after "
+                f"{_FLUSH_TIMEOUT_S:g} s (a publisher blocks); the result is sent without them"
+            )
 
     # -- watchdog --------------------------------------------------------------------------
-    def _watchdog(self) -> None:
-        timeout = self.config.watchdog_timeout
-        if self._moving and time.monotonic() - self._last_sample_wall > timeout:
-            self._watchdog_reason = (
-                f"watchdog: no state from the backend for more than {timeout:g} s"
+    def _check_watchdog(self) -> None:
+        if not self._moving:
+            return
+        dog = self._watchdog
+        dog.timeout = self.config.watchdog_timeout
+        n_stalls = len(dog.stalls)
+        reason = dog.check(time.monotonic())
+        if len(dog.stalls) > n_stalls:
+            self.get_logger().warning(
+                f"watchdog: the arm driver itself was not scheduled for {dog.stalls[-1]:.1f} s "
+                "(an overloaded machine?); that time is not counted as backend silence"
             )
-            self.get_logger().error(self._watchdog_reason + "; stopping the arm")
+        if reason:
+            if not self._watchdog_reason:
+                self._watchdog_reason = reason
+                self.get_logger().error(reason + "; stopping the arm")
             self.backend.stop()
 
     # -- services --------------------------------------------------------------------------
@@ -427,12 +454,14 @@ class ArmDriver(Node):
             "push_id": push_id,
         }
         self._watchdog_reason = ""
-        self._moving = True
-        self._last_sample_wall = time.monotonic()
-        fb = ExecutePush.Feedback()
+        self._watchdog.start(time.monotonic())
+        with self._idle_lock:
+            self._moving = True
         cancel = {"requested": False}
 
         def feedback(progress: float, s: Sample) -> None:
+            # Runs on the push thread at every backend sample: it only queues the publishing.
+            self._watchdog.feed(time.monotonic())
             if progress == 0.0:
                 self._event(
                     event="start",
@@ -442,16 +471,18 @@ class ArmDriver(Node):
                     shape=info.get("shape"),
                     params=params,
                 )
-            self._publish_sample(s)
+            self._outbox.put(self._publish_sample, s)
             if goal_handle.is_cancel_requested and not cancel["requested"]:
                 cancel["requested"] = True
                 self.backend.stop()
             now = time.monotonic()
             if now - self._last_feedback >= 0.1 or progress >= 1.0:
                 self._last_feedback = now
-                fb.progress = float(progress)
-                fb.tip = Point(x=float(s.tip_pos[0]), y=float(s.tip_pos[1]), z=float(s.tip_pos[2]))
-                goal_handle.publish_feedback(fb)
+                fb = ExecutePush.Feedback(
+                    progress=float(progress),
+                    tip=Point(x=float(s.tip_pos[0]), y=float(s.tip_pos[1]), z=float(s.tip_pos[2])),
+                )
+                self._outbox.put(goal_handle.publish_feedback, fb)
 
         try:
             traj = self.backend.execute_line(start, end, duration, feedback, still=still)
@@ -460,6 +491,7 @@ class ArmDriver(Node):
             self._event(
                 event="end", push_id=push_id, t=self.backend.now(), completed=False, reason=str(exc)
             )
+            self._flush()
             result.message = f"failed: {exc}"
             goal_handle.abort()
             return result
@@ -467,6 +499,7 @@ class ArmDriver(Node):
         t_end = traj.samples[-1].t if traj.samples else self.backend.now()
         reason = self._watchdog_reason or ("canceled" if cancel["requested"] else traj.reason)
         self._event(event="end", push_id=push_id, t=t_end, completed=traj.completed, reason=reason)
+        self._flush()
         if not traj.completed:
             result.message = f"stopped: {reason or 'stop requested'}"
             if cancel["requested"]:
@@ -497,6 +530,7 @@ class ArmDriver(Node):
     def close(self) -> None:
         """Stop any motion and release the backend (called before the node is destroyed)."""
         self.backend.stop()
+        self._outbox.close()
         self.backend.close()
 
 
