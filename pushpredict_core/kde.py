@@ -422,8 +422,14 @@ class FactorDensity:
             raise NotFittedError("factor density used before fit")
 
     # ------------------------------------------------------------ queries
-    def neighbours(self, x: FloatArray, *, fast: bool = False) -> tuple[IntArray, FloatArray]:
+    def neighbours(
+        self, x: FloatArray, *, fast: bool = False, eps: float = 0.0
+    ) -> tuple[IntArray, FloatArray]:
         """The ``m_max`` most relevant samples of each query ``x`` ``(K, D^x P)``.
+
+        ``eps`` > 0 makes the k-d tree search approximate (``scipy.spatial.cKDTree.query``'s
+        ``eps``: the k-th sample returned is at most ``1 + eps`` times as far, in kernel-scaled
+        distance, as the true k-th); 0 (the default) is exact. Ignored by the ``scan`` index.
 
         ``fast`` (the kernel predictors' ``engine="fast"``) gives the same answer to rounding, faster:
         the k-d tree searches the tree rows in the principal directions they span where they lie in
@@ -464,7 +470,7 @@ class FactorDensity:
         # fast: ask for m rows first (sign copies of one sample are rarely both that near; the
         # horizon check below asks again where they were): on the bench's pushes no query was asked again
         k0 = int(min(k_full, m if fast else m * min(self.max_variants_, 2)))
-        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, fast)
+        idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, fast, eps)
         # Samples beyond a query's horizon (the smallest k0-th distance of its variants)
         # were not seen; the answer is exact when its m-th distance is within the horizon.
         redo = np.flatnonzero(-0.5 * horizon**2 > logw[:, -1])
@@ -472,7 +478,7 @@ class FactorDensity:
             sel = np.isin(qowner, redo)
             remap = np.full(x.shape[0], -1, dtype=np.int64)
             remap[redo] = np.arange(redo.size)
-            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, fast)
+            i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, fast, eps)
             idx[redo], logw[redo] = i2, w2
         return idx, logw
 
@@ -502,20 +508,21 @@ class FactorDensity:
         return self.ptree_
 
     def _tree_query(
-        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int, fast: bool = False
+        self, x: FloatArray, qrows: FloatArray, qowner: IntArray, kq: int, m: int, fast: bool = False,
+        eps: float = 0.0,
     ) -> tuple[IntArray, FloatArray, FloatArray]:
         coords = _tree_coordinates(qrows, self.x_space_)[0]
         ub = np.sqrt(self.d_max_)
         proj = self._projection() if fast else None
         if proj is None:
-            dist, sidx = self.tree_.query(coords, k=kq, distance_upper_bound=ub)
+            dist, sidx = self.tree_.query(coords, k=kq, distance_upper_bound=ub, eps=eps)
             dist = np.asarray(dist).reshape(qrows.shape[0], kq)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
         else:
             from pushpredict_core.compiled import row_distances  # numba, loaded on first use
 
             mean, basis, ptree = proj
-            _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub)
+            _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub, eps=eps)
             sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
             dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # unsorted; the tree's bound is strict
         horizon = np.full(x.shape[0], np.inf)

@@ -94,6 +94,10 @@ BANDWIDTH_MODES = ("learned", "rule-of-thumb")
 #: ``compiled``: the optimiser's generations in numba (:mod:`pushpredict_core.compiled`; quaternion
 #: parameterisations of shapes made of box and cylinder parts, else ``numpy``); ``numpy``: the reference
 ENGINES = ("fast", "compiled", "numpy")
+#: Largest ``neighbour_eps``: the k-d tree's approximation factor (``1 + eps`` times the true k-th
+#: distance at most); 0 is the exact search.  An addition of this project (issue 16), measured in
+#: docs/results.md; beyond a few the tree returns near-random neighbours.
+MAX_NEIGHBOUR_EPS = 10.0
 
 
 def _check_scales(name: str, scales: object) -> None:
@@ -146,6 +150,7 @@ class _KernelPredictor(Predictor):
         support_gap: float = 3e-3,
         fall_rate_deg: float | None = None,
         engine: str = "fast",
+        neighbour_eps: float = 0.0,
     ) -> None:
         self.param = param
         self.H = H
@@ -172,6 +177,7 @@ class _KernelPredictor(Predictor):
         self.support_gap = support_gap
         self.fall_rate_deg = fall_rate_deg
         self.engine = engine
+        self.neighbour_eps = neighbour_eps
 
     # ------------------------------------------------------------ settings
     def _check_settings(self) -> None:
@@ -198,6 +204,10 @@ class _KernelPredictor(Predictor):
 
         if self.engine not in ENGINES:
             raise ValidationError(f"{self.name}: engine '{self.engine}' not one of {ENGINES}")
+        if not (isinstance(self.neighbour_eps, (int, float)) and not isinstance(self.neighbour_eps, bool)
+                and 0.0 <= self.neighbour_eps <= MAX_NEIGHBOUR_EPS):
+            raise ValidationError(
+                f"{self.name}: neighbour_eps must be in [0, {MAX_NEIGHBOUR_EPS:g}], got {self.neighbour_eps!r}")
         if not (isinstance(self.support_gap, (int, float)) and 0.0 < self.support_gap <= 0.1):
             raise ValidationError(f"{self.name}: support_gap must be in (0, 0.1] m, got {self.support_gap!r}")
         if self.fall_rate_deg is not None and not (
@@ -328,7 +338,7 @@ class _KernelPredictor(Predictor):
         out = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
             x = factor_inputs(inputs, name, self.param)
-            idx, logw = f.neighbours(x, fast=self.engine == "fast")
+            idx, logw = f.neighbours(x, fast=self.engine == "fast", eps=float(self.neighbour_eps))
             out.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         return out
 

@@ -195,3 +195,38 @@ def test_engine_setting_is_checked(data) -> None:
 
     with pytest.raises(ValidationError, match="engine 'gpu' not one of"):
         make_predictor("KDEF-GA", engine="gpu", **KW).fit(train[:2])
+
+
+@pytest.mark.parametrize(("bad", "why"), [
+    (-0.1, r"neighbour_eps must be in \[0, 10\], got -0.1"),
+    (11.0, r"neighbour_eps must be in \[0, 10\], got 11.0"),
+    (True, r"neighbour_eps must be in \[0, 10\], got True"),
+    ("1", r"neighbour_eps must be in \[0, 10\], got '1'"),
+    (float("nan"), r"setting neighbour_eps = nan is not a finite number"),
+])
+def test_neighbour_eps_setting_is_checked(data, bad, why) -> None:
+    train, _test = data
+    from pushpredict_core.errors import ValidationError
+
+    with pytest.raises(ValidationError, match=r"KDEF-GA: " + why):
+        make_predictor("KDEF-GA", neighbour_eps=bad, **KW).fit(train[:2])
+
+
+def test_neighbour_eps_zero_is_the_exact_search_and_survives_a_model_file(data, tmp_path) -> None:
+    """``neighbour_eps`` 0 (the default) predicts what the exact search predicts; a value set before
+    saving is the loaded model's; an approximate search still predicts close to the exact one."""
+    from pushpredict_core.modelfile import load_model, save_model
+
+    train, test = data
+    m = make_predictor("KDEF-GA", **KW).fit(train)
+    fp, fq, op, oq = _arrays(test)
+    exact = m.rollout(fp, fq, op, oq, rng=3)
+    m.neighbour_eps = 1.0
+    save_model(tmp_path / "m.npz", m)
+    loaded, _meta = load_model(tmp_path / "m.npz")
+    assert loaded.neighbour_eps == 1.0
+    approx = loaded.rollout(fp, fq, op, oq, rng=3)
+    assert float(np.max(np.abs(approx[0] - exact[0]))) < 0.02  # m, over 25 steps
+    loaded.neighbour_eps = 0.0
+    for a, b in zip(exact, loaded.rollout(fp, fq, op, oq, rng=3), strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -255,3 +255,32 @@ def test_scan_constants_follow_a_refit() -> None:
     idx, logw = f.neighbours(X2[:3])
     np.testing.assert_array_equal(idx[np.arange(3), np.argmax(logw, axis=1)], [0, 1, 2])
     np.testing.assert_allclose(logw.max(axis=1), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("eps", [0.5, 2.0])
+def test_approximate_neighbours_within_the_bound(eps: float) -> None:
+    """``eps`` > 0 (``neighbour_eps``): the i-th neighbour returned is at most ``1 + eps`` times as
+    far as the true i-th (brute force), never nearer, and its weight is its true distance's."""
+    rng = np.random.default_rng(12)
+    n = 800
+    pos = rng.normal(0, 0.05, (n, 3))
+    X = _vectors(Rotation.from_euler("z", rng.uniform(-1.0, 1.0, (n, 1))), pos, "quat")  # |w| > 0.87
+    Y = _vectors(Rotation.from_rotvec(rng.normal(0, 0.1, (n, 3))), rng.normal(0, 0.01, (n, 3)), "quat")
+    f = FactorDensity(param="quat", n_x=1, H=0.5, m_max=20, max_distance=50.0).fit(X, Y)
+    Q = _vectors(Rotation.from_euler("z", rng.uniform(-1.0, 1.0, (8, 1))), rng.normal(0, 0.05, (8, 3)), "quat")
+    idx, logw = f.neighbours(Q, eps=eps)
+    i0, w0 = f.neighbours(Q)
+    i1, w1 = f.neighbours(Q, eps=0.0)
+    np.testing.assert_array_equal(i1, i0)
+    np.testing.assert_array_equal(w1, w0)
+    bw = f.x_space_.bandwidth
+    worst = 0.0
+    for k in range(Q.shape[0]):
+        d = np.array([_brute_distance(Q[k], X[j], bw, "quat") for j in range(n)])
+        best = np.sqrt(np.sort(d)[:20])
+        got = np.sqrt(np.sort(-2.0 * logw[k]))
+        assert np.all(got >= best - 1e-9)
+        assert np.all(got <= (1.0 + eps) * best + 1e-9)
+        np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
+        worst = max(worst, float(np.max(got / best)))
+    assert worst > 1.0 + 1e-6  # the search did approximate somewhere (else the test checks nothing)
