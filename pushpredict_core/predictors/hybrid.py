@@ -206,7 +206,7 @@ class ResidualKernel(_KernelPredictor):
         inputs = step_inputs(finger, finger_next, state, self.shape_, self.env_frames_, self.finger_radius)
         q = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
-            idx, logw = f.neighbours(self._inputs(inputs, name, proposal))
+            idx, logw = f.neighbours(self._inputs(inputs, name, proposal), eps=float(self.neighbour_eps))
             q.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         active = np.stack([np.any(np.isfinite(lw), axis=1) for _, _, _, lw in q], axis=1)
         best = np.max(q[0][3], axis=1)

@@ -248,6 +248,7 @@ DEFAULT_SETTINGS = {
     "selection_budget": 120.0, "selection_holdout": 0.1, "selection_steps": 600, "selection_evaluations": 80,
     "contact_constraint": True, "contact_tolerance": 0.001, "support_gap": 0.003, "fall_rate_deg": None,
     "engine": "fast",  # the kernel predictors' default since issue 16 part 1 (was "compiled")
+    "neighbour_eps": 0.0,  # the exact neighbour search (issue 16); the v1 file loads with it
 }
 #: the customised hybrid of tests/data/models/hybrid-kdef-ga-v1.npz (differences from the defaults)
 CUSTOM = {
@@ -284,9 +285,9 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
     # written when "compiled" was the default engine; the file keeps it
     assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM, "engine": "compiled"}
-    # the file predates resync_tol and the MCube scene's settings
+    # the file predates resync_tol, the MCube scene's settings and neighbour_eps
     assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
-            "pusher_friction": None} == m.get_settings()
+            "pusher_friction": None, "neighbour_eps": 0.0} == m.get_settings()
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
