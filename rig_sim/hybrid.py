@@ -217,7 +217,7 @@ class PyBulletEngine:
         k, t1 = finger_pos.shape[:2]
         pos, quat, conf = np.empty((k, t1, 3)), np.empty((k, t1, 4)), np.ones((k, t1))
         zero = np.zeros(3)
-        tol = float(getattr(model, "resync_tol", 0.0))
+        tol = model.resync_tol_in_use()
         lo, hi = model.shape_.bounds()
         rho = 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
         for i in range(k):

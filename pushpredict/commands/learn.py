@@ -122,6 +122,8 @@ def run_train(args: argparse.Namespace) -> int:
     if hasattr(model, "learned_scales"):
         summary["bandwidths"] = {"mode": getattr(model, "bandwidths", None), "scales": model.learned_scales(),
                                  "selection": getattr(model, "selection_", None)}
+    if hasattr(model, "correction_summary"):  # the hybrids: the residual's gain and resync_tol
+        summary["correction"] = model.correction_summary()
     if args.json:
         print(json.dumps(summary))
     else:
@@ -138,7 +140,25 @@ def run_train(args: argparse.Namespace) -> int:
             print(f"bandwidths ({summary['bandwidths']['mode']}, multipliers of the rule of thumb; {how}):")
             for factor, sc in summary["bandwidths"]["scales"].items():
                 print(f"  {factor}: " + ", ".join(f"{k} x{v:.3g}" for k, v in sc.items()))
+        if "correction" in summary:
+            print(_correction_line(summary["correction"]))
     return 0
+
+
+def _correction_line(c: dict[str, Any]) -> str:
+    """One line on a hybrid's correction gain and resync_tol, and how they were chosen."""
+    sel = c.get("selection")
+    if not sel:
+        how = "as set"
+    elif not sel.get("pushes"):
+        how = str(sel.get("reason", "not chosen"))
+    else:
+        scores = {(s["gain"], s["resync_tol"]): s["e_av_norm"] for s in sel["scores"]}
+        zero = next((v for (g, _r), v in scores.items() if g == 0.0), None)
+        how = (f"chosen on {sel['pushes']} held-out pushes ({sel['folds']} folds) in {sel['seconds']:.0f} s, "
+               f"held-out E_av_norm {scores[(c['gain'], c['resync_tol'])]:.3f}"
+               + (f", engine alone (gain 0) {zero:.3f}" if zero is not None else ""))
+    return f"correction: gain {c['gain']:g}, resync_tol {1e3 * c['resync_tol']:g} mm ({how})"
 
 
 MAX_POINTS = 100_000

@@ -39,11 +39,26 @@ restarts its contacts (PyBullet loses its contact warm start).  Above 0 the engi
 with its own object while the offset between the two, ``|dp| + angle * rho`` (``rho`` the
 object's bounding radius), stays within the tolerance; each proposal is then carried over to the
 predicted state by that offset, so the corrections still accumulate.
+
+``gain`` (an addition of this project, docs/learners.md): the learned residual ``r`` is applied
+scaled, ``r^g`` (position times ``g``, rotation slerped from the identity towards ``r``); ``g = 1``
+(the default) is the behaviour above, ``g = 0`` the engine alone (no residual is computed and the
+engine's object is never moved: exactly the ``physics`` prediction, confidence 0).  ``gain="auto"``
+chooses ``g`` from :data:`AUTO_GAINS` at training time by the open-loop rollout error
+(``E_av^norm``, :mod:`pushpredict_core.metrics`, against the recorded poses) on pushes held out
+from the training set: the pushes are split into ``gain_folds`` seeded folds, the residual model is
+refitted on the other folds (bandwidth multipliers and the engine kept from the full fit), and at
+most ``gain_pushes`` held-out pushes are rolled out per grid value (ties go to the smaller gain);
+``resync_tol="auto"`` chooses the tolerance from :data:`AUTO_RESYNC_TOLS` on the same rollouts
+(jointly with the gain when both are ``auto``).  The chosen values and the scores are kept in the
+model file (``state.correction``); files without it predict with gain 1 and their ``resync_tol``.
 """
 
 from __future__ import annotations
 
+import copy
 import inspect
+import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from typing import Any, ClassVar, Protocol
@@ -68,7 +83,9 @@ from pushpredict_core.features import (
     to_vectors,
 )
 from pushpredict_core.kde import FactorDensity
+from pushpredict_core.metrics import push_errors, step_errors
 from pushpredict_core.predictors.kdef import _KernelPredictor
+from pushpredict_core.transforms import canonical_quat
 
 FloatArray = NDArray[np.float64]
 
@@ -79,6 +96,36 @@ ESTIMATORS = ("mean", "mode")
 MAX_PRIOR_WEIGHT = 1e6
 #: largest ``resync_tol`` (m): beyond a few centimetres the engine would push a different object
 MAX_RESYNC_TOL = 0.05
+#: the gains ``gain="auto"`` chooses from (0: the engine alone, 1: the full learned residual)
+AUTO_GAINS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: the tolerances (m) ``resync_tol="auto"`` chooses from
+AUTO_RESYNC_TOLS = (0.0, 0.005)
+MAX_GAIN_FOLDS = 20
+MAX_GAIN_PUSHES = 1000
+#: points per object and floor of the held-out scores (as the evaluation's ``push_scores``)
+_SCORE_POINTS = 200
+
+
+def scale_motion(motion: Pose, gain: float) -> Pose:
+    """A body-frame motion ``(..., .)`` scaled by ``gain`` in [0, 1]: its translation times ``gain``, its
+    rotation slerped from the identity (``q^gain``, shortest arc).  ``gain`` 1 returns ``motion`` itself."""
+    if gain == 1.0:
+        return motion
+    q = canonical_quat(motion.q)
+    w = np.clip(q[..., 3], -1.0, 1.0)
+    half = np.arccos(w)  # half the rotation angle, in [0, pi/2]
+    s = np.sin(half)
+    small = s < 1e-12
+    factor = np.where(small, gain, np.sin(gain * half) / np.where(small, 1.0, s))
+    out = np.concatenate([q[..., :3] * factor[..., None], np.cos(gain * half)[..., None]], axis=-1)
+    return Pose(gain * motion.p, out / np.linalg.norm(out, axis=-1, keepdims=True))
+
+
+def _check_fraction_or_auto(name: str, key: str, v: object, hi: float, unit: str = "") -> None:
+    if v == "auto" and isinstance(v, str):
+        return
+    if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= v <= hi):
+        raise ValidationError(f"{name}: {key} must be in [0, {hi:g}]{unit} or \"auto\", got {v!r}")
 
 
 class Engine(Protocol):
@@ -111,17 +158,21 @@ class ResidualKernel(_KernelPredictor):
     family: ClassVar[str] = "hybrid"
 
     def __init__(
-        self, *, estimator: str = "mean", prior_weight: float = 2.0, resync_tol: float = 0.0, **kernel: Any
+        self, *, estimator: str = "mean", prior_weight: float = 2.0, resync_tol: float | str = 0.0,
+        gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, **kernel: Any
     ) -> None:
         super().__init__(**kernel)
         self.estimator = estimator
         self.prior_weight = prior_weight
         self.resync_tol = resync_tol
+        self.gain = gain
+        self.gain_folds = gain_folds
+        self.gain_pushes = gain_pushes
 
     @classmethod
     def setting_names(cls) -> list[str]:
         kernel = [p for p in inspect.signature(_KernelPredictor.__init__).parameters if p != "self"]
-        return ["estimator", "prior_weight", "resync_tol", *kernel]
+        return ["estimator", "prior_weight", "resync_tol", "gain", "gain_folds", "gain_pushes", *kernel]
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -130,9 +181,32 @@ class ResidualKernel(_KernelPredictor):
         w = self.prior_weight
         if isinstance(w, bool) or not (isinstance(w, (int, float)) and 0.0 <= w <= MAX_PRIOR_WEIGHT):
             raise ValidationError(f"{self.name}: prior_weight must be in [0, {MAX_PRIOR_WEIGHT:g}], got {w!r}")
-        r = self.resync_tol
-        if isinstance(r, bool) or not (isinstance(r, (int, float)) and 0.0 <= r <= MAX_RESYNC_TOL):
-            raise ValidationError(f"{self.name}: resync_tol must be in [0, {MAX_RESYNC_TOL:g}] m, got {r!r}")
+        _check_fraction_or_auto(self.name, "resync_tol", self.resync_tol, MAX_RESYNC_TOL, " m")
+        _check_fraction_or_auto(self.name, "gain", self.gain, 1.0)
+        for key, hi in (("gain_folds", MAX_GAIN_FOLDS), ("gain_pushes", MAX_GAIN_PUSHES)):
+            v = getattr(self, key)
+            lo = 2 if key == "gain_folds" else 1
+            if isinstance(v, bool) or not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
+                raise ValidationError(f"{self.name}: {key} must be an integer in [{lo}, {hi}], got {v!r}")
+
+    # ------------------------------------------------------------ the correction in use
+    def gain_in_use(self) -> float:
+        """The residual's gain: the ``gain`` setting, or with ``"auto"`` the one chosen at training
+        (1, the full residual, for a model file without one)."""
+        if isinstance(self.gain, str):
+            return float(getattr(self, "gain_", 1.0))
+        return float(self.gain)
+
+    def resync_tol_in_use(self) -> float:
+        """The engine's ``resync_tol`` (m): the setting, or with ``"auto"`` the one chosen at training."""
+        if isinstance(self.resync_tol, str):
+            return float(getattr(self, "resync_tol_", 0.0))
+        return float(self.resync_tol)
+
+    def correction_summary(self) -> dict[str, Any]:
+        """The gain and ``resync_tol`` in use, and how they were chosen (``selection``: None if set)."""
+        return {"gain": self.gain_in_use(), "resync_tol": self.resync_tol_in_use(),
+                "selection": getattr(self, "correction_selection_", None)}
 
     @staticmethod
     def _n_x(factor: str, n_env: int) -> int:
@@ -145,6 +219,68 @@ class ResidualKernel(_KernelPredictor):
         return eng  # type: ignore[no-any-return]
 
     # ------------------------------------------------------------ learning
+    def _fit(self, episodes: list[Episode]) -> None:
+        """Fit the residual density (bandwidths as KDEF), then, with ``gain`` or ``resync_tol``
+        ``"auto"``, choose them on held-out pushes (module docstring)."""
+        super()._fit(episodes)
+        self.correction_selection_: dict[str, Any] | None = None
+        for attr in ("gain_", "resync_tol_"):
+            if hasattr(self, attr):
+                delattr(self, attr)
+        if isinstance(self.gain, str) or isinstance(self.resync_tol, str):
+            self._select_correction(episodes)
+
+    def _select_correction(self, episodes: list[Episode]) -> None:
+        """``gain_`` / ``resync_tol_`` by the mean held-out ``E_av^norm`` over their grids."""
+        t0 = time.perf_counter()
+        gains = AUTO_GAINS if isinstance(self.gain, str) else (float(self.gain),)
+        tols = AUTO_RESYNC_TOLS if isinstance(self.resync_tol, str) else (float(self.resync_tol),)
+        n = len(episodes)
+        if n < 2:  # nothing to hold out: the full residual (the behaviour without the setting)
+            self.gain_, self.resync_tol_ = (1.0 if len(gains) > 1 else gains[0]), tols[0]
+            self.correction_selection_ = {"gain": self.gain_, "resync_tol": self.resync_tol_, "pushes": 0,
+                                          "reason": "fewer than 2 training pushes: nothing to hold out"}
+            return
+        rng = np.random.default_rng([19, n])
+        perm = rng.permutation(n)
+        k = min(int(self.gain_folds), n)
+        fold = np.empty(n, dtype=np.int64)
+        fold[perm] = np.arange(n) % k
+        evaluated = perm[: min(int(self.gain_pushes), n)]
+        combos = [(g, r) for g in gains for r in (tols if g > 0 else tols[:1])]
+        errs = np.full((len(combos), evaluated.size), np.nan)
+        scales = [f.block_scales() for f in self.factors_]
+        for j in range(k):
+            held = [int(i) for i in evaluated if fold[i] == j]
+            if not held:
+                continue
+            sub = copy.copy(self)
+            sub._fit_factors([episodes[i] for i in range(n) if fold[i] != j])
+            for f, (xs, ys) in zip(sub.factors_, scales, strict=True):
+                f.with_block_scales(xs, ys)
+            for c, (g, r) in enumerate(combos):
+                sub.gain, sub.resync_tol = g, r
+                for i in held:
+                    errs[c, int(np.flatnonzero(evaluated == i)[0])] = sub._held_out_error(episodes[i])
+        mean = errs.mean(axis=1)
+        best = int(np.argmin(mean))  # the first of equal means: the smaller gain, then the smaller tolerance
+        self.gain_, self.resync_tol_ = combos[best]
+        se = errs.std(axis=1, ddof=1) / np.sqrt(errs.shape[1]) if errs.shape[1] > 1 else np.zeros(len(combos))
+        self.correction_selection_ = {
+            "gain": self.gain_, "resync_tol": self.resync_tol_, "pushes": int(evaluated.size), "folds": k,
+            "scores": [{"gain": g, "resync_tol": r, "e_av_norm": float(m), "se": float(e)}
+                       for (g, r), m, e in zip(combos, mean, se, strict=True)],
+            "seconds": time.perf_counter() - t0,
+        }
+
+    def _held_out_error(self, ep: Episode) -> float:
+        """``E_av^norm`` of this model's open-loop rollout of ``ep`` against its recorded poses."""
+        m = self.for_shape(ep.object_id, ep.shape)
+        pos, quat, _c = m.rollout(ep.finger_pos, ep.finger_quat, ep.object_pos[0], ep.object_quat[0], rng=0)
+        pts = ep.shape.sample_points(_SCORE_POINTS, rng=np.random.default_rng(0))
+        e, r = step_errors(ep.object_pos, ep.object_quat, pos[0], quat[0], pts)
+        return push_errors(e, r).e_av_norm
+
     def _fit_factors(self, episodes: list[Episode]) -> None:
         """Factors on the residuals of the engine's proposals from the recorded states."""
         self.env_frames_ = env_frames_for(self.shape_, self.env_frames)
@@ -221,11 +357,16 @@ class ResidualKernel(_KernelPredictor):
         Returns the poses, the confidences ``(K,)`` and whether each proposal was changed
         (False where the residual is exactly the identity: no relevant data).
         """
+        gain = self.gain_in_use()
+        if gain == 0.0:  # the engine alone: nothing is computed and nothing changed
+            k = proposal.p.shape[0]
+            return proposal, np.zeros(k), np.zeros(k, dtype=bool)
         with self._at(obj, proposal):
             if self.estimator == "mode":
                 motion, conf = self.predict_motion(finger, finger_next, proposal, rng)
             else:
                 motion, conf = self.mean_residual(finger, finger_next, proposal)
+        motion = scale_motion(motion, gain)
         changed = np.any(to_vectors(motion, self.param) != self._identity((len(conf),)), axis=-1)
         nxt = compose(proposal, motion)
         if self.contact_constraint and np.any(changed):
@@ -274,8 +415,18 @@ class ResidualKernel(_KernelPredictor):
         KDEF's sampling-importance-resampling (the proposal itself where there is no relevant data)."""
         self._require_fit()
         proposal = self._engine().propose(self, finger, finger_next, obj)
+        gain = self.gain_in_use()
+        base = Pose(proposal.p[:, None, :], proposal.q[:, None, :])
+        if gain == 0.0:
+            if not (isinstance(n, (int, np.integer)) and n >= 1):
+                raise ValidationError(f"sample: n must be a positive integer, got {n!r}")
+            k = proposal.p.shape[0]
+            return Pose(np.repeat(base.p, n, axis=1), np.repeat(base.q, n, axis=1)), np.zeros(k)
         with self._at(obj, proposal):
-            return super().sample(finger, finger_next, proposal, n, rng)
+            out, conf = super().sample(finger, finger_next, proposal, n, rng)
+        if gain == 1.0:
+            return out, conf
+        return compose(base, scale_motion(relative(base, out), gain)), conf
 
     def _rollout(
         self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator
@@ -284,8 +435,27 @@ class ResidualKernel(_KernelPredictor):
         return self._engine().rollout(self, fp, fq, op, oq, rng)
 
     # ------------------------------------------------------------ state
+    def _get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
+        arrays, extra = super()._get_state()
+        if hasattr(self, "gain_") or hasattr(self, "resync_tol_"):
+            extra["correction"] = {"gain": self.gain_in_use(), "resync_tol": self.resync_tol_in_use(),
+                                   "selection": getattr(self, "correction_selection_", None)}
+        return arrays, extra
+
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
         super()._set_state(arrays, extra)
+        corr = extra.get("correction")
+        if corr is not None:
+            if not isinstance(corr, dict):
+                raise ValidationError(f"{self.name}: the model file's correction must be a mapping")
+            g, r = corr.get("gain"), corr.get("resync_tol")
+            if isinstance(g, bool) or not (isinstance(g, (int, float)) and 0.0 <= g <= 1.0):
+                raise ValidationError(f"{self.name}: gain in the model file must be in [0, 1], got {g!r}")
+            if isinstance(r, bool) or not (isinstance(r, (int, float)) and 0.0 <= r <= MAX_RESYNC_TOL):
+                raise ValidationError(
+                    f"{self.name}: resync_tol in the model file must be in [0, {MAX_RESYNC_TOL:g}] m, got {r!r}")
+            self.gain_, self.resync_tol_ = float(g), float(r)
+            self.correction_selection_ = corr.get("selection")
         if list(self.factor_names_) != list(self.layout):
             raise ValidationError(
                 f"{self.name}: the model file's factors {self.factor_names_} are not {list(self.layout)}")

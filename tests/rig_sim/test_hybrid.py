@@ -16,8 +16,11 @@ from pushpredict_core.episode import Episode
 from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import Pose
 from pushpredict_core.metrics import push_errors, step_errors
-from pushpredict_core.modelfile import load_model, save_model
-from pushpredict_core.predictors.base import get_predictor_class, make_predictor
+from pushpredict_core.modelfile import load_model as _load_model
+from pushpredict_core.modelfile import save_model
+from pushpredict_core.predictors.base import get_predictor_class
+from pushpredict_core.predictors.base import make_predictor as _make_predictor
+from pushpredict_core.transforms import canonical_quat
 from pushpredict_data.bags import write_episodes
 from rig_sim.objects import resting_height
 from rig_sim.predictor import PhysicsTuning
@@ -27,6 +30,16 @@ from rig_sim.world import ObjectPhysics, load_world
 #: the engine is held at a lateral friction of 0.2; the data come from the same engine at 0.8
 WRONG = {"grid": "smoke", "lateral_friction": [0.2], "spinning_friction": [0.02], "tune_episodes": 2}
 FAST = {"m_max": 30, "bandwidths": "rule-of-thumb"}
+
+
+def load_model(path: Path) -> tuple[Any, dict[str, Any]]:
+    """The model files' ``load_model``, typed loosely as :func:`make_predictor`."""
+    return _load_model(path)
+
+
+def make_predictor(name: str, **settings: Any) -> Any:
+    """The registry's ``make_predictor``, typed loosely: the tests read the hybrid's own attributes."""
+    return _make_predictor(name, **settings)
 
 
 #: lateral offsets (m) of the straight pushes, and their directions (deg from +x)
@@ -156,6 +169,106 @@ def test_sample_without_relevant_data_gives_the_engine_proposal(data: list[Episo
     assert np.all(c == 0.0)
 
 
+def test_gain_zero_is_the_engine_bit_for_bit(data: list[Episode], monkeypatch: pytest.MonkeyPatch) -> None:
+    """With gain 0 the hybrid (with relevant data, whose full correction moves the box by centimetres)
+    predicts exactly what ``physics`` predicts and never moves the engine's object; gain 1 is the default."""
+    from rig_sim.stepper import StepEngine
+
+    train, ep = data[:4], data[4]
+    phys = make_predictor("physics", **WRONG).fit(train)
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, gain=0.0).fit(train)
+    calls = {"n": 0}
+    real = StepEngine.set_object
+
+    def counted(self: Any, *a: Any, **k: Any) -> Any:
+        calls["n"] += 1
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(StepEngine, "set_object", counted)
+    p, q, c = _rollout(hyb, ep)
+    rp, rq, _rc = _rollout(phys, ep)
+    assert calls["n"] == 1  # placing the object before the push (settle); never after a step
+    np.testing.assert_array_equal(p, rp)
+    np.testing.assert_array_equal(q, canonical_quat(rq))
+    assert np.all(c[1:] == 0.0)
+    hyb.gain = 1.0
+    full = _rollout(hyb, ep)[0]
+    assert calls["n"] > 50 and np.linalg.norm(full[-1] - rp[-1]) > 0.02  # the same model, corrected
+    hyb.gain = 0.5
+    half = _rollout(hyb, ep)[0]
+    d_half, d_full = np.linalg.norm(half[-1] - rp[-1]), np.linalg.norm(full[-1] - rp[-1])
+    assert 0.2 * d_full < d_half < 0.9 * d_full, (d_half, d_full)  # half the residual: part of the way
+    f, f1 = Pose(ep.finger_pos[40:42], ep.finger_quat[40:42]), Pose(ep.finger_pos[41:43], ep.finger_quat[41:43])
+    o = Pose(ep.object_pos[40:42], ep.object_quat[40:42])
+    hyb.gain = 0.0
+    s, cs = hyb.sample(f, f1, o, 3, np.random.default_rng(0))
+    prop = hyb.engine_.propose(hyb, f, f1, o)
+    np.testing.assert_array_equal(s.p, np.broadcast_to(prop.p[:, None], s.p.shape))
+    assert np.all(cs == 0.0)
+
+
+def _short(ep: Episode, n: int) -> Episode:
+    """The first ``n`` steps of a push."""
+    cut = ["stamps", "finger_pos", "finger_quat", "object_pos", "object_quat", "object_pos_exact", "object_quat_exact"]
+    return replace(ep, **{k: getattr(ep, k)[: n + 1] for k in cut})
+
+
+def _noisy(ep: Episode, rng: np.random.Generator) -> Episode:
+    """The push with independent noise on the recorded poses (4 mm, about 3 degrees about z)."""
+    from scipy.spatial.transform import Rotation
+
+    n = ep.object_pos.shape[0]
+    pos = ep.object_pos + rng.normal(0.0, 0.004, (n, 3)) * [1.0, 1.0, 0.0]
+    turn = Rotation.from_rotvec(np.outer(rng.normal(0.0, np.radians(3.0), n), [0.0, 0.0, 1.0]))
+    quat = (turn * Rotation.from_quat(ep.object_quat)).as_quat()
+    return replace(ep, object_pos=pos, object_quat=quat)
+
+
+AUTO = {"gain": "auto", "gain_folds": 2, "gain_pushes": 2}
+
+
+def test_auto_gain_is_zero_where_the_residual_is_pure_noise() -> None:
+    """Pushes made by the engine itself (same friction), recorded with noise: the residual the learner
+    sees is noise, every correction adds error, and the held-out rollouts choose gain 0."""
+    phys = ObjectPhysics(mass=load_world().object("box").nominal_mass, lateral_friction=0.2, spinning_friction=0.02)
+    rng = np.random.default_rng(7)
+    eps = [_noisy(_short(_line_episode(o, a, phys), 75), rng) for o, a in zip(OFFSETS[:4], ANGLES[:4], strict=True)]
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, **AUTO).fit(eps)
+    sel = hyb.correction_summary()["selection"]
+    assert hyb.gain_in_use() == 0.0, sel
+    scores = {s["gain"]: s["e_av_norm"] for s in sel["scores"]}
+    assert sel["pushes"] == 2 and sel["folds"] == 2 and sorted(scores) == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert scores[1.0] > scores[0.0] + 0.05, scores  # the full residual clearly adds error
+
+
+def test_auto_gain_corrects_a_wrongly_tuned_engine_and_is_kept_in_the_model_file(
+    data: list[Episode], tmp_path: Path
+) -> None:
+    """On the friction mismatch (data 0.8, engine 0.2) the held-out rollouts choose a gain above 0; the
+    chosen values are written into the model file and the reloaded model predicts identically."""
+    train = [_short(ep, 75) for ep in data]  # 3 folds: each held-out push has pushes of its side of 0 deg
+    hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, gain="auto", gain_folds=3, gain_pushes=3,
+                         resync_tol="auto").fit(train)
+    summary = hyb.correction_summary()
+    sel = summary["selection"]
+    assert hyb.gain_in_use() >= 0.75, sel
+    assert hyb.resync_tol_in_use() in (0.0, 0.005) and len(sel["scores"]) == 9 and sel["pushes"] == 3
+    zero = [s["e_av_norm"] for s in sel["scores"] if s["gain"] == 0.0]
+    full = [s["e_av_norm"] for s in sel["scores"] if s["gain"] == 1.0]
+    assert len(zero) == 1 and min(full) < zero[0] - 0.05, sel  # the correction clearly removes error
+    path = save_model(tmp_path / "auto.npz", hyb)
+    again, meta = load_model(path)
+    assert meta["settings"]["gain"] == "auto" and meta["state"]["correction"]["gain"] == hyb.gain_in_use()
+    assert again.correction_summary() == summary
+    ep = data[0]
+    for x, y in zip(_rollout(hyb, ep), _rollout(again, ep), strict=True):
+        np.testing.assert_array_equal(x, y)
+    arrays, meta = hyb.get_state()
+    meta["state"]["correction"]["gain"] = 1.5
+    with pytest.raises(ValidationError, match=r"gain in the model file must be in \[0, 1\], got 1.5"):
+        get_predictor_class("HYBRID-KDEF-GA").from_state(arrays, meta)
+
+
 def _state(data: list[Episode]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST).fit(data[:1]).get_state()
 
@@ -194,6 +307,15 @@ def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) 
         ({"resync_tol": -0.001}, "resync_tol"),
         ({"resync_tol": 0.5}, "resync_tol"),
         ({"resync_tol": True}, "resync_tol"),
+        ({"resync_tol": "automatic"}, r"resync_tol must be in \[0, 0.05\] m or \"auto\""),
+        ({"gain": -0.1}, r"HYBRID-KDEF-GA: gain must be in \[0, 1\] or \"auto\", got -0.1"),
+        ({"gain": 1.5}, "gain must be in"),
+        ({"gain": True}, "gain must be in"),
+        ({"gain": "Auto"}, "gain must be in"),
+        ({"gain": None}, "gain must be in"),
+        ({"gain_folds": 1}, r"gain_folds must be an integer in \[2, 20\]"),
+        ({"gain_folds": 2.5}, "gain_folds must be an integer"),
+        ({"gain_pushes": 0}, r"gain_pushes must be an integer in \[1, 1000\]"),
     ],
 )
 def test_bad_settings_are_refused(data: list[Episode], settings: dict[str, Any], match: str) -> None:
@@ -231,6 +353,28 @@ def test_cli_trains_evaluates_and_refuses_bad_settings(data: list[Episode], tmp_
     assert r.returncode == 2
     err = [ln for ln in r.stderr.strip().splitlines() if "pybullet build time" not in ln]  # PyBullet's import line
     assert len(err) == 1 and "prior_weight must be in" in err[0]
+    r = subprocess.run([*cli, "train", "--predictor", "HYBRID-KDEF-GA", "--param", "quat", "--set",
+                        'gain="always"', "--data", str(bag), "--out", str(tmp_path / "bad.npz")],
+                       capture_output=True, text=True, timeout=120)
+    err = [ln for ln in r.stderr.strip().splitlines() if "pybullet build time" not in ln]
+    assert r.returncode == 2 and len(err) == 1 and 'gain must be in [0, 1] or "auto"' in err[0], r.stderr
+
+
+def test_cli_train_prints_the_chosen_gain(data: list[Episode], tmp_path: Path) -> None:
+    bag = tmp_path / "short.mcap"
+    write_episodes(bag, [_short(ep, 30) for ep in data[:2]])
+    cli = [sys.executable, "-m", "pushpredict.cli", "train", "--predictor", "HYBRID-KDEF-GA", "--param", "quat",
+           "--bandwidths", "rule-of-thumb", "--set", 'grid="smoke"', "--set", "lateral_friction=[0.2]",
+           "--set", "tune_episodes=1", "--set", 'gain="auto"', "--data", str(bag)]
+    r = subprocess.run([*cli, "--out", str(tmp_path / "a.npz")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stdout.splitlines() if ln.startswith("correction:")]
+    assert len(line) == 1 and "chosen on 2 held-out pushes (2 folds)" in line[0] and "gain 0)" in line[0], r.stdout
+    r = subprocess.run([*cli, "--out", str(tmp_path / "b.npz"), "--json"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    corr = json.loads(r.stdout)["correction"]
+    assert corr["gain"] in (0.0, 0.25, 0.5, 0.75, 1.0) and corr["selection"]["pushes"] == 2
 
 
 # ------------------------------------------------------------------ settings interface
@@ -242,6 +386,7 @@ DEFAULT_SETTINGS = {
     "scene": "auto", "surface_friction": None, "pusher_friction": None,  # added with the MCube scene
     "estimator": "mean", "prior_weight": 2.0,
     "resync_tol": 0.0,  # added after the v1 model file below (which loads with this default)
+    "gain": 1.0, "gain_folds": 3, "gain_pushes": 10,  # added with the correction gain (likewise)
     "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
     "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
@@ -250,7 +395,7 @@ DEFAULT_SETTINGS = {
     "engine": "fast",  # the kernel predictors' default since issue 16 part 1 (was "compiled")
 }
 #: the customised hybrid of tests/data/models/hybrid-kdef-ga-v1.npz (differences from the defaults)
-CUSTOM = {
+CUSTOM: dict[str, Any] = {
     "grid": "smoke", "lateral_friction": [0.2], "spinning_friction": [0.02], "tune_episodes": 2, "seed": 1,
     "prior_weight": 3.0, "m_max": 30, "bandwidths": "rule-of-thumb",
 }
@@ -284,9 +429,10 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     m, meta = load_model(MODELS / "hybrid-kdef-ga-v1.npz")
     # written when "compiled" was the default engine; the file keeps it
     assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM, "engine": "compiled"}
-    # the file predates resync_tol and the MCube scene's settings
+    # the file predates resync_tol, the correction gain and the MCube scene's settings
     assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
-            "pusher_friction": None} == m.get_settings()
+            "pusher_friction": None, "gain": 1.0, "gain_folds": 3, "gain_pushes": 10} == m.get_settings()
+    assert m.correction_summary() == {"gain": 1.0, "resync_tol": 0.0, "selection": None}
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
