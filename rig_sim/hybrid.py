@@ -294,8 +294,10 @@ class _Hybrid(ResidualKernel):
         self.rate_hz_ = rate
         self.engine_ = PyBulletEngine(self.tuned_, rate_hz=rate, finger_radius=phys.finger_radius_,
                                       settle=phys.settle_)
-        self.engine_.remember(self, episodes)
         super()._fit(episodes)
+
+    def _training_states(self, episodes: list[Episode]) -> None:
+        self.engine_.remember(self, episodes)
 
     def _get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
         arrays, extra = super()._get_state()

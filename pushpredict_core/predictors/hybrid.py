@@ -52,6 +52,13 @@ most ``gain_pushes`` held-out pushes are rolled out per grid value (ties go to t
 ``resync_tol="auto"`` chooses the tolerance from :data:`AUTO_RESYNC_TOLS` on the same rollouts
 (jointly with the gain when both are ``auto``).  The chosen values and the scores are kept in the
 model file (``state.correction``); files without it predict with gain 1 and their ``resync_tol``.
+
+``state_smoothing`` (an addition of this project; 0, the default, is off): the recorded object
+poses the residual is learned from (the teacher-forced states ``B_t`` and the targets ``B_t+1``)
+are first smoothed over each whole recorded push by a Savitzky-Golay filter of that many steps
+(odd, quadratic; positions, and quaternion components made sign-continuous then re-normalised),
+to keep the tracker's noise out of the residuals.  The engine is tuned, and the held-out pushes
+of ``gain="auto"`` are scored, on the recorded poses as they are.
 """
 
 from __future__ import annotations
@@ -61,10 +68,12 @@ import inspect
 import time
 from collections.abc import Sequence
 from contextlib import contextmanager
+from dataclasses import replace
 from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import savgol_filter
 
 from pushpredict_core import bandwidths as _bandwidths
 from pushpredict_core.contact import resolve_finger
@@ -104,6 +113,26 @@ MAX_GAIN_FOLDS = 20
 MAX_GAIN_PUSHES = 1000
 #: points per object and floor of the held-out scores (as the evaluation's ``push_scores``)
 _SCORE_POINTS = 200
+#: longest ``state_smoothing`` window (recording steps)
+MAX_SMOOTHING = 61
+
+
+def smooth_states(ep: Episode, window: int) -> Episode:
+    """``ep`` with its recorded object poses smoothed over the whole push (``window`` steps, odd >= 3;
+    Savitzky-Golay, quadratic, ``interp`` ends; quaternions sign-continuous, then re-normalised); a push
+    shorter than the window is smoothed with the longest odd window it has (>= 3), else left as it is."""
+    n = ep.object_pos.shape[0]
+    w = min(window, n if n % 2 else n - 1)
+    if w < 3:
+        return ep
+    order = min(2, w - 1)
+    pos = savgol_filter(ep.object_pos, w, order, axis=0, mode="interp")
+    q = np.array(ep.object_quat, dtype=np.float64, copy=True)
+    flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], axis=1) < 0, -1.0, 1.0))
+    q[1:] *= flip[:, None]
+    q = savgol_filter(q, w, order, axis=0, mode="interp")
+    q = canonical_quat(q / np.linalg.norm(q, axis=1, keepdims=True))
+    return replace(ep, object_pos=pos, object_quat=q)
 
 
 def scale_motion(motion: Pose, gain: float) -> Pose:
@@ -159,7 +188,8 @@ class ResidualKernel(_KernelPredictor):
 
     def __init__(
         self, *, estimator: str = "mean", prior_weight: float = 2.0, resync_tol: float | str = 0.0,
-        gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, **kernel: Any
+        gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, state_smoothing: int = 0,
+        **kernel: Any
     ) -> None:
         super().__init__(**kernel)
         self.estimator = estimator
@@ -168,11 +198,13 @@ class ResidualKernel(_KernelPredictor):
         self.gain = gain
         self.gain_folds = gain_folds
         self.gain_pushes = gain_pushes
+        self.state_smoothing = state_smoothing
 
     @classmethod
     def setting_names(cls) -> list[str]:
         kernel = [p for p in inspect.signature(_KernelPredictor.__init__).parameters if p != "self"]
-        return ["estimator", "prior_weight", "resync_tol", "gain", "gain_folds", "gain_pushes", *kernel]
+        return ["estimator", "prior_weight", "resync_tol", "gain", "gain_folds", "gain_pushes", "state_smoothing",
+                *kernel]
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -188,6 +220,11 @@ class ResidualKernel(_KernelPredictor):
             lo = 2 if key == "gain_folds" else 1
             if isinstance(v, bool) or not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
                 raise ValidationError(f"{self.name}: {key} must be an integer in [{lo}, {hi}], got {v!r}")
+        w = self.state_smoothing
+        if isinstance(w, bool) or not (isinstance(w, (int, np.integer)) and (w == 0 or (
+                3 <= w <= MAX_SMOOTHING and w % 2 == 1))):
+            raise ValidationError(
+                f"{self.name}: state_smoothing must be 0 (off) or an odd integer in [3, {MAX_SMOOTHING}], got {w!r}")
 
     # ------------------------------------------------------------ the correction in use
     def gain_in_use(self) -> float:
@@ -222,16 +259,22 @@ class ResidualKernel(_KernelPredictor):
     def _fit(self, episodes: list[Episode]) -> None:
         """Fit the residual density (bandwidths as KDEF), then, with ``gain`` or ``resync_tol``
         ``"auto"``, choose them on held-out pushes (module docstring)."""
-        super()._fit(episodes)
+        states = [smooth_states(e, int(self.state_smoothing)) for e in episodes] if self.state_smoothing else episodes
+        self._training_states(states)
+        super()._fit(states)
         self.correction_selection_: dict[str, Any] | None = None
         for attr in ("gain_", "resync_tol_"):
             if hasattr(self, attr):
                 delattr(self, attr)
         if isinstance(self.gain, str) or isinstance(self.resync_tol, str):
-            self._select_correction(episodes)
+            self._select_correction(episodes, states)
 
-    def _select_correction(self, episodes: list[Episode]) -> None:
-        """``gain_`` / ``resync_tol_`` by the mean held-out ``E_av^norm`` over their grids."""
+    def _training_states(self, episodes: list[Episode]) -> None:
+        """Called with the episodes the residual will be learned from, before it is (default: nothing)."""
+
+    def _select_correction(self, episodes: list[Episode], states: list[Episode]) -> None:
+        """``gain_`` / ``resync_tol_`` by the mean held-out ``E_av^norm`` over their grids (the residual
+        refitted on ``states``, the other folds; the held-out ``episodes`` scored as recorded)."""
         t0 = time.perf_counter()
         gains = AUTO_GAINS if isinstance(self.gain, str) else (float(self.gain),)
         tols = AUTO_RESYNC_TOLS if isinstance(self.resync_tol, str) else (float(self.resync_tol),)
@@ -255,7 +298,7 @@ class ResidualKernel(_KernelPredictor):
             if not held:
                 continue
             sub = copy.copy(self)
-            sub._fit_factors([episodes[i] for i in range(n) if fold[i] != j])
+            sub._fit_factors([states[i] for i in range(n) if fold[i] != j])
             for f, (xs, ys) in zip(sub.factors_, scales, strict=True):
                 f.with_block_scales(xs, ys)
             for c, (g, r) in enumerate(combos):

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from sliding_block import BOX
 
+from pushpredict_core.episode import Episode, make_episode
 from pushpredict_core.features import Pose, compose
-from pushpredict_core.predictors.hybrid import scale_motion
+from pushpredict_core.predictors.hybrid import scale_motion, smooth_states
 
 
 def _motions(n: int, seed: int) -> Pose:
@@ -44,3 +46,44 @@ def test_two_half_rotations_make_the_whole_and_tiny_rotations_stay_finite() -> N
     t = scale_motion(tiny, 0.5)
     assert np.all(np.isfinite(t.q))
     np.testing.assert_allclose(t.q, [[0.0, 0.0, 5e-15, 1.0], [0.0, 0.0, 0.0, 1.0]], atol=1e-20)
+
+
+# ------------------------------------------------------------------ smoothing of the training states
+def _turning_push(n: int, noise: float, seed: int) -> tuple[Episode, np.ndarray, np.ndarray]:
+    """A box sliding along a smooth curve while it turns by 40 degrees, with noisy recorded poses;
+    returns the episode and the exact positions and yaws."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n + 1) / 15.0
+    s = 0.5 - 0.5 * np.cos(np.pi * t / t[-1])
+    pos = np.column_stack([0.4 + 0.1 * s, 0.02 * np.sin(2 * s), np.full(n + 1, 0.075)])
+    yaw = np.radians(40.0) * s
+    obs_yaw = yaw + rng.normal(0.0, np.radians(1.0), n + 1)
+    q = np.column_stack([np.zeros((n + 1, 2)), np.sin(obs_yaw / 2), np.cos(obs_yaw / 2)])
+    q[::3] *= -1.0  # a recording may give either sign
+    finger = pos + np.array([-0.07, 0.0, -0.035])
+    ep = make_episode(t, finger, np.tile([0.0, 0.0, 0.0, 1.0], (n + 1, 1)),
+                      pos + rng.normal(0.0, noise, (n + 1, 3)) * [1, 1, 0], q, object_id="box", shape=BOX,
+                      min_steps=1)
+    return ep, pos, yaw
+
+
+def test_smoothing_the_training_states_removes_most_of_the_noise_and_keeps_the_motion() -> None:
+    ep, pos, yaw = _turning_push(150, 0.001, 0)
+    sm = smooth_states(ep, 15)
+    raw_err = np.linalg.norm(ep.object_pos - pos, axis=1).mean()
+    sm_err = np.linalg.norm(sm.object_pos - pos, axis=1).mean()
+    assert sm_err < 0.5 * raw_err, (sm_err, raw_err)
+    sm_yaw = Rotation.from_quat(sm.object_quat).as_euler("xyz")[:, 2]
+    raw_yaw = Rotation.from_quat(ep.object_quat).as_euler("xyz")[:, 2]
+    assert np.abs(sm_yaw - yaw).mean() < 0.5 * np.abs(raw_yaw - yaw).mean()
+    np.testing.assert_allclose(np.linalg.norm(sm.object_quat, axis=1), 1.0, atol=1e-12)
+    assert np.all(sm.object_quat[:, 3] >= 0)  # canonical, the episodes' convention
+    np.testing.assert_array_equal(sm.finger_pos, ep.finger_pos)  # only the object's poses change
+    np.testing.assert_array_equal(sm.stamps, ep.stamps)
+
+
+def test_smoothing_a_short_push_uses_the_window_it_has() -> None:
+    ep, _pos, _yaw = _turning_push(6, 0.001, 1)  # 7 poses: window 7 at most
+    assert smooth_states(ep, 15).object_pos.shape == (7, 3)
+    tiny, _p, _y = _turning_push(1, 0.001, 2)  # 2 poses: nothing to smooth
+    assert smooth_states(tiny, 15) is tiny

@@ -246,7 +246,7 @@ def test_auto_gain_corrects_a_wrongly_tuned_engine_and_is_kept_in_the_model_file
 ) -> None:
     """On the friction mismatch (data 0.8, engine 0.2) the held-out rollouts choose a gain above 0; the
     chosen values are written into the model file and the reloaded model predicts identically."""
-    train = [_short(ep, 75) for ep in data]  # 3 folds: each held-out push has pushes of its side of 0 deg
+    train = [_short(ep, 55) for ep in data]  # 3 folds: each held-out push has pushes of its side of 0 deg
     hyb = make_predictor("HYBRID-KDEF-GA", **WRONG, **FAST, gain="auto", gain_folds=3, gain_pushes=3,
                          resync_tol="auto").fit(train)
     summary = hyb.correction_summary()
@@ -267,6 +267,21 @@ def test_auto_gain_corrects_a_wrongly_tuned_engine_and_is_kept_in_the_model_file
     meta["state"]["correction"]["gain"] = 1.5
     with pytest.raises(ValidationError, match=r"gain in the model file must be in \[0, 1\], got 1.5"):
         get_predictor_class("HYBRID-KDEF-GA").from_state(arrays, meta)
+
+
+def test_state_smoothing_learns_the_residual_from_smoothed_states(data: list[Episode]) -> None:
+    """With state_smoothing the residual's training targets come from smoothed recorded poses: on noisy
+    recordings their spread shrinks; the engine is still tuned on the poses as recorded."""
+    rng = np.random.default_rng(3)
+    noisy = [_noisy(_short(ep, 55), rng) for ep in data[:2]]
+    tuning = {**WRONG, "lateral_friction": [0.2, 0.8]}
+    raw = make_predictor("HYBRID-KDEF-GA", **tuning, **FAST).fit(noisy)
+    smooth = make_predictor("HYBRID-KDEF-GA", **tuning, **FAST, state_smoothing=15).fit(noisy)
+    assert smooth.tuned_ == raw.tuned_ == make_predictor("physics", **tuning).fit(noisy).tuned_
+    y_raw, y_smooth = raw.factors_[0].Y_, smooth.factors_[0].Y_
+    assert y_raw.shape == y_smooth.shape
+    spread = [float(np.linalg.norm(np.std(y[:, :2], axis=0))) for y in (y_raw, y_smooth)]
+    assert spread[1] < 0.5 * spread[0], spread  # 4 mm noise on every recorded pose, mostly filtered out
 
 
 def _state(data: list[Episode]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -316,6 +331,10 @@ def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) 
         ({"gain_folds": 1}, r"gain_folds must be an integer in \[2, 20\]"),
         ({"gain_folds": 2.5}, "gain_folds must be an integer"),
         ({"gain_pushes": 0}, r"gain_pushes must be an integer in \[1, 1000\]"),
+        ({"state_smoothing": 4}, r"state_smoothing must be 0 \(off\) or an odd integer in \[3, 61\], got 4"),
+        ({"state_smoothing": 1}, "state_smoothing must be"),
+        ({"state_smoothing": 63}, "state_smoothing must be"),
+        ({"state_smoothing": True}, "state_smoothing must be"),
     ],
 )
 def test_bad_settings_are_refused(data: list[Episode], settings: dict[str, Any], match: str) -> None:
@@ -386,7 +405,7 @@ DEFAULT_SETTINGS = {
     "scene": "auto", "surface_friction": None, "pusher_friction": None,  # added with the MCube scene
     "estimator": "mean", "prior_weight": 2.0,
     "resync_tol": 0.0,  # added after the v1 model file below (which loads with this default)
-    "gain": 1.0, "gain_folds": 3, "gain_pushes": 10,  # added with the correction gain (likewise)
+    "gain": 1.0, "gain_folds": 3, "gain_pushes": 10, "state_smoothing": 0,  # added with the gain (likewise)
     "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
     "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
@@ -431,7 +450,8 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     assert m.name == "HYBRID-KDEF-GA" and m.get_settings() == {**DEFAULT_SETTINGS, **CUSTOM, "engine": "compiled"}
     # the file predates resync_tol, the correction gain and the MCube scene's settings
     assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
-            "pusher_friction": None, "gain": 1.0, "gain_folds": 3, "gain_pushes": 10} == m.get_settings()
+            "pusher_friction": None, "gain": 1.0, "gain_folds": 3, "gain_pushes": 10,
+            "state_smoothing": 0} == m.get_settings()
     assert m.correction_summary() == {"gain": 1.0, "resync_tol": 0.0, "selection": None}
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
