@@ -259,13 +259,13 @@ class ResidualKernel(_KernelPredictor):
     def _fit(self, episodes: list[Episode]) -> None:
         """Fit the residual density (bandwidths as KDEF), then, with ``gain`` or ``resync_tol``
         ``"auto"``, choose them on held-out pushes (module docstring)."""
+        self.correction_selection_: dict[str, Any] | None = None
+        for attr in ("gain_", "resync_tol_"):  # a refit starts afresh (the bandwidths are chosen at gain 1)
+            if hasattr(self, attr):
+                delattr(self, attr)
         states = [smooth_states(e, int(self.state_smoothing)) for e in episodes] if self.state_smoothing else episodes
         self._training_states(states)
         super()._fit(states)
-        self.correction_selection_: dict[str, Any] | None = None
-        for attr in ("gain_", "resync_tol_"):
-            if hasattr(self, attr):
-                delattr(self, attr)
         if isinstance(self.gain, str) or isinstance(self.resync_tol, str):
             self._select_correction(episodes, states)
 
