@@ -14,7 +14,7 @@ Training states: ``observed`` (the recorded, noisy poses), ``exact`` (the simula
 their place: a diagnostic, real data have none) or ``smoothed`` (``state_smoothing=--smoothing``).  Each
 fit's test pushes are rolled out with the chosen values (``auto``), with the old defaults (``old``: gain 1,
 resync_tol 0) and with each ``--test-gains`` value (resync_tol 0).  Rows and per-push scores go to
-``gain.json`` after every row; the paired differences are against ``physics``, the same fit's ``old`` row,
+``gain-<states>.json`` after every row; the paired differences are against ``physics``, the same fit's ``old`` row,
 and the ``old`` row trained on observed states.
 
 Per object: ``--train`` training and ``--test`` test forward pushes simulated by MuJoCo (cached in
@@ -67,7 +67,7 @@ def paired(a: np.ndarray, b: np.ndarray) -> str:
 def gain_mode(args: argparse.Namespace, out: Path) -> int:
     """``--mode gain`` (module docstring)."""
     rows: list[dict[str, Any]] = []
-    path = out / "gain.json"
+    path = out / f"gain-{'-'.join(args.states)}.json"
     for obj, n_train in zip(args.objects, args.train, strict=True):
         train = dataset(out, obj, n_train, 501)
         test = dataset(out, obj, args.test, 502)
