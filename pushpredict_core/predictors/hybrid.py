@@ -48,7 +48,9 @@ chooses ``g`` from :data:`AUTO_GAINS` at training time by the open-loop rollout 
 (``E_av^norm``, :mod:`pushpredict_core.metrics`, against the recorded poses) on pushes held out
 from the training set: the pushes are split into ``gain_folds`` seeded folds, the residual model is
 refitted on the other folds (bandwidth multipliers and the engine kept from the full fit), and at
-most ``gain_pushes`` held-out pushes are rolled out per grid value (ties go to the smaller gain);
+most ``gain_pushes`` held-out pushes are rolled out per grid value; ``gain_rule="one-se"`` (default)
+takes the smallest gain (then tolerance) whose paired difference from the lowest mean is within one
+standard error, ``"min"`` the lowest mean (ties go to the smaller gain);
 ``resync_tol="auto"`` chooses the tolerance from :data:`AUTO_RESYNC_TOLS` on the same rollouts
 (jointly with the gain when both are ``auto``).  The chosen values and the scores are kept in the
 model file (``state.correction``); files without it predict with gain 1 and their ``resync_tol``.
@@ -110,6 +112,10 @@ AUTO_GAINS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: the tolerances (m) ``resync_tol="auto"`` chooses from
 AUTO_RESYNC_TOLS = (0.0, 0.005)
 MAX_GAIN_FOLDS = 20
+#: how ``auto`` picks from the held-out scores: ``one-se``, the smallest gain (then tolerance) whose paired
+#: difference from the lowest mean is within one standard error (the engine unless the correction
+#: clearly helps); ``min``, the lowest mean
+GAIN_RULES = ("one-se", "min")
 MAX_GAIN_PUSHES = 1000
 #: points per object and floor of the held-out scores (as the evaluation's ``push_scores``)
 _SCORE_POINTS = 200
@@ -150,6 +156,24 @@ def scale_motion(motion: Pose, gain: float) -> Pose:
     return Pose(gain * motion.p, out / np.linalg.norm(out, axis=-1, keepdims=True))
 
 
+def choose_correction(errs: FloatArray, rule: str) -> tuple[int, int]:
+    """The chosen and the lowest-mean row of held-out errors ``(C, M)`` (rows: the grid values in order of
+    preference, the engine alone first; columns: the same ``M`` pushes).  ``rule`` ``min``: the lowest
+    mean (the first of equal ones); ``one-se``: the first row whose paired difference from that one has a
+    mean within one standard error of zero or below."""
+    if rule not in GAIN_RULES:
+        raise ValidationError(f"gain_rule '{rule}' not one of {GAIN_RULES}")
+    best = int(np.argmin(errs.mean(axis=1)))
+    if rule == "min":
+        return best, best
+    m = errs.shape[1]
+    for c in range(errs.shape[0]):
+        d = errs[c] - errs[best]
+        if d.mean() <= (d.std(ddof=1) / np.sqrt(m) if m > 1 else 0.0):
+            return c, best
+    return best, best
+
+
 def _check_fraction_or_auto(name: str, key: str, v: object, hi: float, unit: str = "") -> None:
     if v == "auto" and isinstance(v, str):
         return
@@ -188,8 +212,8 @@ class ResidualKernel(_KernelPredictor):
 
     def __init__(
         self, *, estimator: str = "mean", prior_weight: float = 2.0, resync_tol: float | str = 0.0,
-        gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, state_smoothing: int = 0,
-        **kernel: Any
+        gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, gain_rule: str = "one-se",
+        state_smoothing: int = 0, **kernel: Any
     ) -> None:
         super().__init__(**kernel)
         self.estimator = estimator
@@ -198,13 +222,14 @@ class ResidualKernel(_KernelPredictor):
         self.gain = gain
         self.gain_folds = gain_folds
         self.gain_pushes = gain_pushes
+        self.gain_rule = gain_rule
         self.state_smoothing = state_smoothing
 
     @classmethod
     def setting_names(cls) -> list[str]:
         kernel = [p for p in inspect.signature(_KernelPredictor.__init__).parameters if p != "self"]
-        return ["estimator", "prior_weight", "resync_tol", "gain", "gain_folds", "gain_pushes", "state_smoothing",
-                *kernel]
+        return ["estimator", "prior_weight", "resync_tol", "gain", "gain_folds", "gain_pushes", "gain_rule",
+                "state_smoothing", *kernel]
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -220,6 +245,8 @@ class ResidualKernel(_KernelPredictor):
             lo = 2 if key == "gain_folds" else 1
             if isinstance(v, bool) or not (isinstance(v, (int, np.integer)) and lo <= v <= hi):
                 raise ValidationError(f"{self.name}: {key} must be an integer in [{lo}, {hi}], got {v!r}")
+        if self.gain_rule not in GAIN_RULES:
+            raise ValidationError(f"{self.name}: gain_rule '{self.gain_rule}' not one of {GAIN_RULES}")
         w = self.state_smoothing
         if isinstance(w, bool) or not (isinstance(w, (int, np.integer)) and (w == 0 or (
                 3 <= w <= MAX_SMOOTHING and w % 2 == 1))):
@@ -306,13 +333,17 @@ class ResidualKernel(_KernelPredictor):
                 for i in held:
                     errs[c, int(np.flatnonzero(evaluated == i)[0])] = sub._held_out_error(episodes[i])
         mean = errs.mean(axis=1)
-        best = int(np.argmin(mean))  # the first of equal means: the smaller gain, then the smaller tolerance
-        self.gain_, self.resync_tol_ = combos[best]
-        se = errs.std(axis=1, ddof=1) / np.sqrt(errs.shape[1]) if errs.shape[1] > 1 else np.zeros(len(combos))
+        m = errs.shape[1]
+        se = errs.std(axis=1, ddof=1) / np.sqrt(m) if m > 1 else np.zeros(len(combos))
+        chosen, best = choose_correction(errs, self.gain_rule)
+        self.gain_, self.resync_tol_ = combos[chosen]
         self.correction_selection_ = {
-            "gain": self.gain_, "resync_tol": self.resync_tol_, "pushes": int(evaluated.size), "folds": k,
-            "scores": [{"gain": g, "resync_tol": r, "e_av_norm": float(m), "se": float(e)}
-                       for (g, r), m, e in zip(combos, mean, se, strict=True)],
+            "gain": self.gain_, "resync_tol": self.resync_tol_, "rule": self.gain_rule,
+            "lowest": {"gain": combos[best][0], "resync_tol": combos[best][1]},
+            "pushes": int(evaluated.size), "folds": k,
+            "scores": [{"gain": g, "resync_tol": r, "e_av_norm": float(mu), "se": float(e),
+                        "per_push": [float(x) for x in row]}
+                       for (g, r), mu, e, row in zip(combos, mean, se, errs, strict=True)],
             "seconds": time.perf_counter() - t0,
         }
 

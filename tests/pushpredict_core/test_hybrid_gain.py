@@ -8,8 +8,9 @@ from scipy.spatial.transform import Rotation
 from sliding_block import BOX
 
 from pushpredict_core.episode import Episode, make_episode
+from pushpredict_core.errors import ValidationError
 from pushpredict_core.features import Pose, compose
-from pushpredict_core.predictors.hybrid import scale_motion, smooth_states
+from pushpredict_core.predictors.hybrid import choose_correction, scale_motion, smooth_states
 
 
 def _motions(n: int, seed: int) -> Pose:
@@ -87,3 +88,20 @@ def test_smoothing_a_short_push_uses_the_window_it_has() -> None:
     assert smooth_states(ep, 15).object_pos.shape == (7, 3)
     tiny, _p, _y = _turning_push(1, 0.001, 2)  # 2 poses: nothing to smooth
     assert smooth_states(tiny, 15) is tiny
+
+
+# ------------------------------------------------------------------ choosing the gain from held-out scores
+def test_the_one_se_rule_keeps_the_engine_unless_the_correction_clearly_helps() -> None:
+    rng = np.random.default_rng(0)
+    engine = rng.uniform(0.05, 0.3, 10)
+    noisy = engine + np.array([-0.03, 0.026] * 5)  # a lower mean (by 0.002) by chance: s.e. 0.009
+    errs = np.stack([engine, noisy, engine + 0.1])
+    assert np.argmin(errs.mean(axis=1)) == 1
+    assert choose_correction(errs, "min") == (1, 1)
+    assert choose_correction(errs, "one-se") == (0, 1)
+    clear = np.stack([engine, engine - 0.03 + rng.normal(0.0, 0.005, 10), engine - 0.031 + rng.normal(0.0, 0.005, 10)])
+    chosen, lowest = choose_correction(clear, "one-se")
+    assert chosen == 1 and lowest in (1, 2)  # the smaller of two equally good gains
+    assert choose_correction(errs[:, :1], "one-se")[0] == choose_correction(errs[:, :1], "min")[0]
+    with pytest.raises(ValidationError, match="gain_rule 'best' not one of"):
+        choose_correction(errs, "best")

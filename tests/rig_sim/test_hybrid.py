@@ -331,6 +331,7 @@ def test_bad_model_state_is_refused(data: list[Episode], edit: Any, match: str) 
         ({"gain_folds": 1}, r"gain_folds must be an integer in \[2, 20\]"),
         ({"gain_folds": 2.5}, "gain_folds must be an integer"),
         ({"gain_pushes": 0}, r"gain_pushes must be an integer in \[1, 1000\]"),
+        ({"gain_rule": "best"}, r"gain_rule 'best' not one of \('one-se', 'min'\)"),
         ({"state_smoothing": 4}, r"state_smoothing must be 0 \(off\) or an odd integer in \[3, 61\], got 4"),
         ({"state_smoothing": 1}, "state_smoothing must be"),
         ({"state_smoothing": 63}, "state_smoothing must be"),
@@ -405,7 +406,7 @@ DEFAULT_SETTINGS = {
     "scene": "auto", "surface_friction": None, "pusher_friction": None,  # added with the MCube scene
     "estimator": "mean", "prior_weight": 2.0,
     "resync_tol": 0.0,  # added after the v1 model file below (which loads with this default)
-    "gain": 1.0, "gain_folds": 3, "gain_pushes": 10, "state_smoothing": 0,  # added with the gain (likewise)
+    "gain": 1.0, "gain_folds": 3, "gain_pushes": 10, "gain_rule": "one-se", "state_smoothing": 0,  # (likewise)
     "param": "quat", "H": 1.0, "m_max": 100, "finger_radius": 0.015, "env_frames": None, "index": "tree",
     "min_bandwidth": 0.0005, "max_distance": 5.0, "population": 24, "generations": 20, "crossover": 0.8,
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
@@ -451,7 +452,7 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     # the file predates resync_tol, the correction gain and the MCube scene's settings
     assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
             "pusher_friction": None, "gain": 1.0, "gain_folds": 3, "gain_pushes": 10,
-            "state_smoothing": 0} == m.get_settings()
+            "gain_rule": "one-se", "state_smoothing": 0} == m.get_settings()
     assert m.correction_summary() == {"gain": 1.0, "resync_tol": 0.0, "selection": None}
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}
