@@ -10,7 +10,12 @@ Scored against the observed poses (real data), E_av^norm per push; prints the me
 and the paired differences hybrid minus each other variant with their standard errors, and
 writes everything to ``--out`` (JSON).
 
+``--variants`` runs a subset (comma-separated labels; ``static`` is always run); the label
+``HYBRID-KDEF-GA gain auto`` is the hybrid with ``gain`` and ``resync_tol`` chosen on held-out
+training pushes (docs/learners.md).  Every hybrid row gets its paired differences from the others.
+
 Run: nice -n 10 .venv/bin/python scripts/hybrid_mit.py [--folds 3] [--budget 20] [--out out/hybrid-mit.json]
+    [--variants "physics,HYBRID-KDEF-GA,HYBRID-KDEF-GA gain auto,KDEF-GA LB+C,static"]
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ PHYSICS = {"grid": "quick", "tune_episodes": 4}
 def variants(budget: float) -> dict[str, tuple[str, dict[str, Any]]]:
     k = {**KERNEL, "selection_budget": budget}
     return {"physics": ("physics", PHYSICS), "HYBRID-KDEF-GA": ("HYBRID-KDEF-GA", {**k, **PHYSICS}),
+            "HYBRID-KDEF-GA gain auto": ("HYBRID-KDEF-GA", {**k, **PHYSICS, "gain": "auto", "resync_tol": "auto"}),
             "KDEF-GA LB+C": ("KDEF-GA", k), "static": ("static", {})}
 
 
@@ -56,10 +62,16 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/hybrid-mit.json")
+    ap.add_argument("--variants", default="physics,HYBRID-KDEF-GA,KDEF-GA LB+C,static")
     args = ap.parse_args()
     eps = read_episodes(args.bag)
     shapes = sorted({e.object_id for e in eps})
-    vs = variants(args.budget)
+    every = variants(args.budget)
+    wanted = {x.strip() for x in args.variants.split(",") if x.strip()} | {"static"}
+    unknown = sorted(wanted - set(every))
+    if unknown:
+        ap.error(f"unknown variants {unknown} (known: {sorted(every)})")
+    vs = {k: v for k, v in every.items() if k in wanted}
     radius = data_finger_radius(eps)  # the MIT pusher (4.7 mm), as the runner and the CLI set it
     if radius is not None:
         for name, s in vs.values():
@@ -102,10 +114,11 @@ def dump(out: str, settings: dict[str, Any], res: dict[str, dict[str, list[float
             continue
         summary[exp] = {v: {"mean": float(np.mean(x)), "se": float(np.std(x, ddof=1) / math.sqrt(len(x))), "n": len(x)}
                         for v, x in by.items()}
-        for v in vs:
-            if v != "HYBRID-KDEF-GA":
-                d, se = paired(by["HYBRID-KDEF-GA"], by[v])
-                summary[exp][f"HYBRID-KDEF-GA - {v}"] = {"diff": d, "se": se}
+        for h in (x for x in vs if x.startswith("HYBRID")):
+            for v in vs:
+                if v != h and len(by[h]) == len(by[v]):
+                    d, se = paired(by[h], by[v])
+                    summary[exp][f"{h} - {v}"] = {"diff": d, "se": se}
     summary["R1 per shape"] = {sh: {v: float(np.mean(x)) for v, x in d.items() if x} for sh, d in per_shape.items()}
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps({"settings": settings, "summary": summary, "per_push": res}, indent=1))
