@@ -217,7 +217,7 @@ class PyBulletEngine:
         k, t1 = finger_pos.shape[:2]
         pos, quat, conf = np.empty((k, t1, 3)), np.empty((k, t1, 4)), np.ones((k, t1))
         zero = np.zeros(3)
-        tol = float(getattr(model, "resync_tol", 0.0))
+        tol = model.resync_tol_in_use()
         lo, hi = model.shape_.bounds()
         rho = 0.5 * float(np.linalg.norm(np.asarray(hi) - np.asarray(lo)))
         for i in range(k):
@@ -294,8 +294,10 @@ class _Hybrid(ResidualKernel):
         self.rate_hz_ = rate
         self.engine_ = PyBulletEngine(self.tuned_, rate_hz=rate, finger_radius=phys.finger_radius_,
                                       settle=phys.settle_)
-        self.engine_.remember(self, episodes)
         super()._fit(episodes)
+
+    def _training_states(self, episodes: list[Episode]) -> None:
+        self.engine_.remember(self, episodes)
 
     def _get_state(self) -> tuple[dict[str, FloatArray], dict[str, Any]]:
         arrays, extra = super()._get_state()
