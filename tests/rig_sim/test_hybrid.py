@@ -200,6 +200,14 @@ def test_gain_zero_is_the_engine_bit_for_bit(data: list[Episode], monkeypatch: p
     assert 0.2 * d_full < d_half < 0.9 * d_full, (d_half, d_full)  # half the residual: part of the way
     f, f1 = Pose(ep.finger_pos[40:42], ep.finger_quat[40:42]), Pose(ep.finger_pos[41:43], ep.finger_quat[41:43])
     o = Pose(ep.object_pos[40:42], ep.object_quat[40:42])
+    half_s = hyb.sample(f, f1, o, 3, np.random.default_rng(0))[0]  # gain 0.5: the same draws, half the residual
+    hyb.gain = 1.0
+    one_s = hyb.sample(f, f1, o, 3, np.random.default_rng(0))[0]
+    prop = hyb.engine_.propose(hyb, f, f1, o)
+    half_d = np.linalg.norm(half_s.p - prop.p[:, None], axis=-1)
+    one_d = np.linalg.norm(one_s.p - prop.p[:, None], axis=-1)
+    assert half_s.p.shape == (2, 3, 3) and np.all(np.isfinite(half_s.q))
+    np.testing.assert_allclose(half_d, 0.5 * one_d, rtol=0.05, atol=1e-6)
     hyb.gain = 0.0
     s, cs = hyb.sample(f, f1, o, 3, np.random.default_rng(0))
     prop = hyb.engine_.propose(hyb, f, f1, o)
