@@ -462,6 +462,98 @@ def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, o
 
 
 @_jit
+def _squared_distance(a: FloatArray, b: FloatArray) -> float:
+    """``|a - b|^2`` summed as ``scipy.spatial.cKDTree`` sums it: four partial sums over the columns
+    in blocks of four, added left to right, then the remaining columns (the same bits as the
+    distances the tree returns; tests/pushpredict_core/test_kde.py)."""
+    n = a.shape[0]
+    a0 = a1 = a2 = a3 = 0.0
+    i = 0
+    while i + 4 <= n:
+        e0, e1, e2, e3 = a[i] - b[i], a[i + 1] - b[i + 1], a[i + 2] - b[i + 2], a[i + 3] - b[i + 3]
+        a0 += e0 * e0
+        a1 += e1 * e1
+        a2 += e2 * e2
+        a3 += e3 * e3
+        i += 4
+    acc = a0 + a1 + a2 + a3
+    while i < n:
+        e = a[i] - b[i]
+        acc += e * e
+        i += 1
+    return acc
+
+
+@_jit
+def remembered_merge(k: int, qowner: IntArray, coords: FloatArray, points: FloatArray, rows: IntArray,
+                     n_rows: int, owner: IntArray, m: int, n_samples: int, d_max: float,
+                     margin: float) -> tuple[IntArray, FloatArray, NDArray[np.bool_]]:
+    """:func:`merge_variants` over remembered tree rows: the ``m`` nearest distinct samples ``(k, m)``
+    of each query among the tree rows ``rows`` ``(nq, kr)`` (``n_rows``: none) of its variant rows
+    ``coords`` ``(nq, D)`` (tree coordinates; ``qowner`` ``(nq,)``); ``points`` ``(nq, kr, D)`` are
+    those rows' coordinates, copied together so that they are read from the cache.  Distances are
+    computed as the k-d tree computes them (its summation order), rows at ``sqrt(d_max)`` or
+    farther dropped; each sample at its smallest distance, ordered by distance and then sample
+    index; index 0 and log weight ``-inf`` where missing.  Also ``clear`` ``(k,)``: no two of the
+    ``m + 1`` nearest distinct samples at equal squared distances and the ``m + 1``-th farther than
+    the ``m``-th by more than ``margin`` relative (where the tree's own order of ties decides which
+    samples it returns)."""
+    out_idx = np.zeros((k, m), dtype=np.int64)
+    out_logw = np.full((k, m), -np.inf)
+    clear = np.ones(k, dtype=np.bool_)
+    seen = np.zeros(n_samples, dtype=np.bool_)
+    order = np.argsort(qowner, kind="mergesort")
+    starts = np.searchsorted(qowner[order], np.arange(k + 1))
+    kr = rows.shape[1]
+    for i in range(k):
+        vrows = order[starts[i]:starts[i + 1]]
+        d2 = np.empty(vrows.shape[0] * kr)
+        so = np.empty(vrows.shape[0] * kr, dtype=np.int64)
+        n = 0
+        for r in vrows:
+            for j in range(kr):
+                t = rows[r, j]
+                if t >= n_rows:
+                    continue
+                acc = _squared_distance(coords[r], points[r, j])
+                if acc < d_max:
+                    dist = math.sqrt(acc)
+                    d2[n] = dist ** 2
+                    so[n] = owner[t]
+                    n += 1
+        # insertion sort by (distance, sample index): the rows were remembered in their order of
+        # distance to a nearby query, so they are nearly sorted and this is about linear
+        srt = np.arange(n)
+        for u in range(1, n):
+            v = srt[u]
+            w = u - 1
+            while w >= 0 and (d2[srt[w]] > d2[v] or (d2[srt[w]] == d2[v] and so[srt[w]] > so[v])):
+                srt[w + 1] = srt[w]
+                w -= 1
+            srt[w + 1] = v
+        got = 0
+        last = -1.0
+        for t in srt:
+            s = so[t]
+            if seen[s]:
+                continue
+            seen[s] = True
+            if got > 0 and d2[t] == last:
+                clear[i] = False
+            if got == m:
+                if d2[t] <= last * (1.0 + margin):
+                    clear[i] = False
+                break
+            out_idx[i, got] = s
+            out_logw[i, got] = -0.5 * d2[t]
+            last = d2[t]
+            got += 1
+        for t in range(n):
+            seen[so[t]] = False
+    return out_idx, out_logw, clear
+
+
+@_jit
 def _unit_canonical(q: FloatArray) -> None:
     """kde.normalise_quats of one quaternion ``(4,)`` in place: divide by the norm, then ``w >= 0``."""
     nrm = max(math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]), 1e-300)

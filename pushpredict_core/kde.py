@@ -47,7 +47,10 @@ dimension (``d > max_distance^2 D``) count as irrelevant.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -68,6 +71,71 @@ TREE_COPY_BUDGET = 3.0
 SUBSPACE_TOL = 1e-9
 #: ... and spans at least this many dimensions (below, the plain tree is faster)
 PROJECT_MIN_DIMS = 8
+#: a remembered neighbour search (:class:`NeighbourMemory`) asks the tree for this many times
+#: ``m_max`` rows, so that the next steps of a rollout find their ``m_max`` nearest among them
+MEMORY_ROWS = 4
+#: after this many steps a factor whose queries were mostly not answered from memory (under half:
+#: fast-changing inputs, or exact ties, as in noise-free data) is searched without it
+MEMORY_TRIAL_STEPS = 10
+#: relative margin on a remembered search's reach (the projected tree orders rows by a distance
+#: that equals the full one only to rounding)
+MEMORY_MARGIN = 1e-9
+
+
+@dataclass
+class _Remembered:
+    """One factor's last tree answers in a rollout: per query variant row ``(nq, .)``."""
+
+    flips: list[NDArray[np.bool_]]
+    qowner: IntArray  # (nq,) query of each variant row
+    coords: FloatArray  # (nq, D) the variant rows' tree coordinates when the tree was asked
+    rows: IntArray  # (nq, k) tree rows it answered (``tree.n`` where missing)
+    points: FloatArray  # (nq, k, D) their coordinates (copied together, so read from the cache)
+    reach: FloatArray  # (nq,) every tree row not in ``rows`` is at least this far from ``coords``
+    steps: int = 0  # queries made with this memory ...
+    reused: int = 0  # ... and answered from it, over the query rows
+
+
+@dataclass
+class NeighbourMemory:
+    """Neighbour searches remembered over the steps of one rollout (an addition beyond the paper).
+
+    The queries of consecutive steps of a rollout lie close together, so a factor asks its k-d
+    tree for ``MEMORY_ROWS * m_max`` rows once and answers later queries from those rows for as
+    long as the triangle inequality proves them complete: a tree row outside the remembered set
+    is at least ``reach - |x - x_0|`` from the new query ``x`` (``x_0``: where the tree was asked,
+    ``reach``: its farthest answer), so when the ``m``-th nearest remembered row is nearer than
+    that, the answer is the tree's, exactly (the same samples, distances computed the same way,
+    ordered by distance and then sample index).  Otherwise the tree is asked again.  Used by the
+    ``fast`` engine of the kernel predictors, for factors searched with the plain k-d tree (the
+    projected tree answers fast enough), and only while it pays (:data:`MEMORY_TRIAL_STEPS`);
+    ``asked`` and ``reused`` count the query rows.
+    """
+
+    entries: dict[int, _Remembered] = field(default_factory=dict)
+    asked: int = 0
+    reused: int = 0
+
+
+_MEMORY: ContextVar[NeighbourMemory | None] = ContextVar("pushpredict_neighbour_memory", default=None)
+
+
+@contextmanager
+def remembered_neighbours() -> Iterator[NeighbourMemory]:
+    """Scope of one rollout whose neighbour searches share a :class:`NeighbourMemory`
+    (:func:`current_memory` returns it inside; per thread and context, so concurrent rollouts
+    do not share one)."""
+    mem = NeighbourMemory()
+    token = _MEMORY.set(mem)
+    try:
+        yield mem
+    finally:
+        _MEMORY.reset(token)
+
+
+def current_memory() -> NeighbourMemory | None:
+    """The :class:`NeighbourMemory` of the enclosing :func:`remembered_neighbours`, else None."""
+    return _MEMORY.get()
 
 
 def block_size(param: str) -> int:
@@ -423,7 +491,7 @@ class FactorDensity:
 
     # ------------------------------------------------------------ queries
     def neighbours(
-        self, x: FloatArray, *, fast: bool = False, eps: float = 0.0
+        self, x: FloatArray, *, fast: bool = False, eps: float = 0.0, memory: NeighbourMemory | None = None
     ) -> tuple[IntArray, FloatArray]:
         """The ``m_max`` most relevant samples of each query ``x`` ``(K, D^x P)``.
 
@@ -440,6 +508,10 @@ class FactorDensity:
         :func:`_merge`).  The same samples unless two distances tie to ~1e-12 (exactly equal
         distances are ordered by sample index, as the plain path orders them where the tree holds
         sign copies).
+
+        ``memory`` (with ``fast`` and ``eps`` 0; the queries ``x`` being the same rollouts' next
+        step) answers from the rows remembered at earlier steps where that is provably exact:
+        :class:`NeighbourMemory`.
 
         Returns
         -------
@@ -470,6 +542,10 @@ class FactorDensity:
         # fast: ask for m rows first (sign copies of one sample are rarely both that near; the
         # horizon check below asks again where they were): on the bench's pushes no query was asked again
         k0 = int(min(k_full, m if fast else m * min(self.max_variants_, 2)))
+        if memory is not None and fast and eps == 0.0 and self._projection() is None:
+            ent = memory.entries.get(id(self))
+            if ent is None or ent.steps < MEMORY_TRIAL_STEPS or 2 * ent.reused >= ent.steps * x.shape[0]:
+                return self._remembered(x, flips, qrows, qowner, m, k_full, memory)
         idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, fast, eps)
         # Samples beyond a query's horizon (the smallest k0-th distance of its variants)
         # were not seen; the answer is exact when its m-th distance is within the horizon.
@@ -480,6 +556,78 @@ class FactorDensity:
             remap[redo] = np.arange(redo.size)
             i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, fast, eps)
             idx[redo], logw[redo] = i2, w2
+        return idx, logw
+
+    def _remembered(
+        self, x: FloatArray, flips: list[NDArray[np.bool_]], qrows: FloatArray, qowner: IntArray, m: int,
+        k_full: int, memory: NeighbourMemory,
+    ) -> tuple[IntArray, FloatArray]:
+        """:meth:`neighbours` (fast, exact, the plain tree) with a :class:`NeighbourMemory`.
+
+        A query is answered from the remembered rows when they provably hold its ``m`` nearest
+        samples and the answer is unambiguous (no two of the ``m + 1`` nearest distinct samples at
+        equal distances, nor the ``m``-th and the next within ``MEMORY_MARGIN``: there the tree's own
+        order decides, so the tree answers as without memory); else the tree is asked for
+        ``MEMORY_ROWS * m`` rows, which are remembered.  Returns ``(K, m)`` indices and log weights."""
+        from pushpredict_core.compiled import remembered_merge  # numba, loaded on first use
+
+        k = x.shape[0]
+        n_samples = self.X_.shape[0]
+        data = self.tree_.data
+        ub = float(np.sqrt(self.d_max_))
+        coords = _tree_coordinates(qrows, self.x_space_)[0]
+        idx = np.zeros((k, m), dtype=np.int64)
+        logw = np.full((k, m), -np.inf)
+        miss = np.ones(k, dtype=bool)
+        ent = memory.entries.get(id(self))
+        same = (ent is not None and ent.qowner.shape == qowner.shape and bool(np.array_equal(ent.qowner, qowner))
+                and all(np.array_equal(a, b) for a, b in zip(ent.flips, flips, strict=True)))
+        if same:
+            assert ent is not None
+            ent.steps += 1
+            i1, w1, clear = remembered_merge(k, qowner, coords, ent.points, ent.rows, self.tree_.n, self.owner_, m,
+                                             n_samples, float(self.d_max_), MEMORY_MARGIN)
+            horizon = np.full(k, np.inf)
+            np.minimum.at(horizon, qowner, ent.reach - np.sqrt(np.sum((coords - ent.coords) ** 2, axis=1)))
+            with np.errstate(invalid="ignore"):
+                mth = np.where(np.isfinite(w1[:, -1]), np.sqrt(np.maximum(-2.0 * w1[:, -1], 0.0)), np.inf)
+            ok = clear & (np.minimum(mth, ub) < horizon)
+            idx[ok], logw[ok] = i1[ok], w1[ok]
+            miss = ~ok
+            memory.reused += int(ok.sum())
+            ent.reused += int(ok.sum())
+        if not np.any(miss):
+            return idx, logw
+        memory.asked += int(miss.sum())
+        sel = miss[qowner]
+        n_miss = int(miss.sum())
+        remap = np.full(k, -1, dtype=np.int64)
+        remap[miss] = np.arange(n_miss)
+        sub_owner = remap[qowner[sel]]
+        kq = int(min(self.tree_.n, max(k_full, MEMORY_ROWS * m)))  # >= k_full: exact as the redo below
+        sidx, dist = self._tree_rows(coords[sel], kq, True, 0.0)
+        points = data[np.minimum(sidx, data.shape[0] - 1)]
+        i2, w2, clear2 = remembered_merge(n_miss, sub_owner, coords[sel], points, sidx, self.tree_.n, self.owner_,
+                                          m, n_samples, float(self.d_max_), MEMORY_MARGIN)
+        if not np.all(clear2):  # ties: the answer the tree gives without memory
+            u = np.flatnonzero(~clear2)
+            i2[u], w2[u] = self.neighbours(x[np.flatnonzero(miss)[u]], fast=True)
+        idx[miss], logw[miss] = i2, w2
+        reach = np.minimum(np.max(dist, axis=1), ub) * (1.0 - MEMORY_MARGIN)
+        if same:
+            assert ent is not None
+            ent.coords[sel], ent.rows[sel], ent.points[sel], ent.reach[sel] = coords[sel], sidx, points, reach
+        else:
+            rows = np.full((qrows.shape[0], kq), self.tree_.n, dtype=np.int64)
+            rows[sel] = sidx
+            pts = np.zeros((qrows.shape[0], kq, data.shape[1]))
+            pts[sel] = points
+            full_reach = np.full(qrows.shape[0], -np.inf)
+            full_reach[sel] = reach
+            old = memory.entries.get(id(self))
+            memory.entries[id(self)] = _Remembered([f.copy() for f in flips], qowner.copy(), coords.copy(),
+                                                   rows, pts, full_reach, 1 + (old.steps if old else 0),
+                                                   old.reused if old else 0)
         return idx, logw
 
     def _projection(self) -> tuple[FloatArray, FloatArray, cKDTree] | None:
@@ -512,28 +660,40 @@ class FactorDensity:
         eps: float = 0.0,
     ) -> tuple[IntArray, FloatArray, FloatArray]:
         coords = _tree_coordinates(qrows, self.x_space_)[0]
+        sidx, dist = self._tree_rows(coords, kq, fast, eps)
+        horizon = np.full(x.shape[0], np.inf)
+        np.minimum.at(horizon, qowner, np.max(dist, axis=1))  # the last (kq-th) distance where sorted
+        idx, logw = self._merged(x.shape[0], qowner, dist, sidx, m, fast)
+        return idx, logw, horizon
+
+    def _tree_rows(self, coords: FloatArray, kq: int, fast: bool, eps: float) -> tuple[IntArray, FloatArray]:
+        """The tree's ``kq`` nearest rows ``(nq, kq)`` (``tree.n`` where missing) of query rows
+        ``coords`` ``(nq, D)`` (tree coordinates) and their distances (``inf`` where missing or at
+        least ``sqrt(d_max)``; sorted unless the projected tree answered)."""
         ub = np.sqrt(self.d_max_)
         proj = self._projection() if fast else None
         if proj is None:
             dist, sidx = self.tree_.query(coords, k=kq, distance_upper_bound=ub, eps=eps)
-            dist = np.asarray(dist).reshape(qrows.shape[0], kq)
-            sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
+            dist = np.asarray(dist).reshape(coords.shape[0], kq)
+            sidx = np.asarray(sidx).reshape(coords.shape[0], kq)
         else:
             from pushpredict_core.compiled import row_distances  # numba, loaded on first use
 
             mean, basis, ptree = proj
             _d, sidx = ptree.query((coords - mean) @ basis, k=kq, distance_upper_bound=ub, eps=eps)
-            sidx = np.asarray(sidx).reshape(qrows.shape[0], kq)
+            sidx = np.asarray(sidx).reshape(coords.shape[0], kq)
             dist = row_distances(coords, self.tree_.data, sidx, self.d_max_)  # unsorted; the tree's bound is strict
-        horizon = np.full(x.shape[0], np.inf)
-        np.minimum.at(horizon, qowner, np.max(dist, axis=1))  # the last (kq-th) distance where sorted
-        if fast and (proj is not None or self.owner_.shape[0] > self.X_.shape[0]):
+        return sidx, dist
+
+    def _merged(
+        self, k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, m: int, fast: bool
+    ) -> tuple[IntArray, FloatArray]:
+        """The ``m`` nearest distinct samples ``(k, m)`` of each query from its variants' tree answers."""
+        if fast and (self._projection() is not None or self.owner_.shape[0] > self.X_.shape[0]):
             from pushpredict_core.compiled import merge_variants
 
-            idx, logw = merge_variants(x.shape[0], qowner, dist, sidx, self.owner_, m, self.X_.shape[0])
-        else:
-            idx, logw = _merge(x.shape[0], qowner, dist, sidx, self.owner_, m)
-        return idx, logw, horizon
+            return merge_variants(k, qowner, dist, sidx, self.owner_, m, self.X_.shape[0])  # type: ignore[no-any-return]
+        return _merge(k, qowner, dist, sidx, self.owner_, m)
 
     def log_kernel_sum(self, idx: IntArray, logw: FloatArray, y: FloatArray) -> FloatArray:
         """``log sum_j w_j K(y, y_j)`` over the selected samples; ``y`` ``(K, n, P)`` -> ``(K, n)``.

@@ -76,7 +76,8 @@ def sampled_rollouts(
     k, t1 = fp.shape[:2]
     s = int(n_samples)
     rep = np.repeat(np.arange(k), s)
-    pos, quat, conf = step_loop(_Sampling(model), fp[rep], fq[rep], op[rep], oq[rep], np.random.default_rng(rng))
+    with model.rollout_scope():
+        pos, quat, conf = step_loop(_Sampling(model), fp[rep], fq[rep], op[rep], oq[rep], np.random.default_rng(rng))
     return pos.reshape(k, s, t1, 3), quat.reshape(k, s, t1, 4), conf.reshape(k, s, t1)
 
 

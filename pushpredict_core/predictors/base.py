@@ -47,6 +47,7 @@ import importlib.metadata
 import inspect
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
@@ -383,7 +384,14 @@ class Predictor(ABC):
         Checks the model and the inputs once, then :meth:`_rollout` predicts."""
         self._require_fit()
         fp, fq, op, oq = check_rollout_inputs(finger_pos, finger_quat, object_pos0, object_quat0)
-        return self._rollout(fp, fq, op, oq, np.random.default_rng(rng))
+        with self.rollout_scope():
+            return self._rollout(fp, fq, op, oq, np.random.default_rng(rng))
+
+    def rollout_scope(self) -> AbstractContextManager[object]:
+        """The context of one rollout's steps (default: none).  A predictor that carries something
+        from step to step of one rollout, e.g. remembered neighbour searches, opens it here;
+        :func:`pushpredict_core.rollout.sampled_rollouts` enters it too."""
+        return nullcontext()
 
     def _rollout(
         self, fp: FloatArray, fq: FloatArray, op: FloatArray, oq: FloatArray, rng: np.random.Generator

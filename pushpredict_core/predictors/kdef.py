@@ -35,6 +35,7 @@ bandwidth per dimension.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 from typing import Any, ClassVar
 
 import numpy as np
@@ -76,7 +77,15 @@ from pushpredict_core.features import (
     to_vectors,
     unconjugate,
 )
-from pushpredict_core.kde import INDEX_KINDS, FactorDensity, block_size, check_H, normalise_quats
+from pushpredict_core.kde import (
+    INDEX_KINDS,
+    FactorDensity,
+    block_size,
+    check_H,
+    current_memory,
+    normalise_quats,
+    remembered_neighbours,
+)
 from pushpredict_core.predictors.base import Predictor, register
 from pushpredict_core.shapes import BoxPart, CylinderPart, Shape
 from pushpredict_core.transforms import PARAMETERISATIONS
@@ -334,11 +343,19 @@ class _KernelPredictor(Predictor):
             self.factors_.append(FactorDensity.from_state(a, dict(meta)))
 
     # ------------------------------------------------------------ prediction
+    def rollout_scope(self) -> AbstractContextManager[object]:
+        """With ``engine="fast"`` and an exact search: the neighbour searches of a rollout's steps
+        share a :class:`~pushpredict_core.kde.NeighbourMemory` (the same predictions, fewer tree queries)."""
+        if self.engine == "fast" and float(self.neighbour_eps) == 0.0:
+            return remembered_neighbours()
+        return nullcontext()
+
     def _query(self, inputs: StepInputs) -> list[tuple[FactorDensity, Pose | None, Any, Any]]:
         out = []
         for name, f in zip(self.factor_names_, self.factors_, strict=True):
             x = factor_inputs(inputs, name, self.param)
-            idx, logw = f.neighbours(x, fast=self.engine == "fast", eps=float(self.neighbour_eps))
+            idx, logw = f.neighbours(x, fast=self.engine == "fast", eps=float(self.neighbour_eps),
+                                     memory=current_memory())
             out.append((f, factor_frame(inputs, name, self.env_frames_), idx, logw))
         return out
 

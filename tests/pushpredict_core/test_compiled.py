@@ -230,3 +230,48 @@ def test_neighbour_eps_zero_is_the_exact_search_and_survives_a_model_file(data, 
     loaded.neighbour_eps = 0.0
     for a, b in zip(exact, loaded.rollout(fp, fq, op, oq, rng=3), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_rollouts_with_remembered_neighbours_equal_the_reference(data, monkeypatch) -> None:
+    """Pushes observed with tracker-like noise (rows span every input dimension, so the global
+    factor uses the plain k-d tree, where the fast engine's rollouts remember neighbour searches
+    across steps): the same predictions, bit for bit, as the numpy reference, with some of the
+    global factor's queries answered from memory."""
+    from contextlib import contextmanager
+    from dataclasses import replace
+
+    import pushpredict_core.predictors.kdef as kdef_module
+    from pushpredict_core import kde
+
+    rng = np.random.default_rng(4)
+    train, test = data
+
+    def unit(q):
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    def noisy(e):
+        return replace(e, object_pos=e.object_pos + rng.normal(0.0, 0.0005, e.object_pos.shape),
+                       object_quat=unit(e.object_quat + rng.normal(0.0, 0.002, e.object_quat.shape)),
+                       finger_pos=e.finger_pos + rng.normal(0.0, 0.0005, e.finger_pos.shape),
+                       finger_quat=unit(e.finger_quat + rng.normal(0.0, 0.002, e.finger_quat.shape)))
+
+    m = make_predictor("KDEF-GA", **KW).fit([noisy(e) for e in train])
+    fp, fq, op, oq = _arrays(test)
+    seen: list[kde.NeighbourMemory] = []
+
+    @contextmanager
+    def spy():
+        with kde.remembered_neighbours() as mem:
+            seen.append(mem)
+            yield mem
+
+    monkeypatch.setattr(kdef_module, "remembered_neighbours", spy)
+    m.engine = "fast"
+    with_memory = m.rollout(fp, fq, op, oq, rng=3)
+    assert m.factors_[0]._projection() is None
+    assert len(seen) == 1 and seen[0].reused > 0  # some queries were answered from memory
+    m.neighbour_eps = 0.0
+    m.engine = "numpy"
+    reference = m.rollout(fp, fq, op, oq, rng=3)
+    for a, b in zip(reference, with_memory, strict=True):
+        np.testing.assert_array_equal(b, a)

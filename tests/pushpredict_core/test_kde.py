@@ -284,3 +284,76 @@ def test_approximate_neighbours_within_the_bound(eps: float) -> None:
         np.testing.assert_allclose(-2.0 * logw[k], d[idx[k]], rtol=1e-9, atol=1e-9)
         worst = max(worst, float(np.max(got / best)))
     assert worst > 1.0 + 1e-6  # the search did approximate somewhere (else the test checks nothing)
+
+
+def test_squared_distance_sums_as_the_tree_does() -> None:
+    """The memory's distances are the k-d tree's to the last bit (its summation order), for any
+    number of columns; a column-by-column sum is not (the test can tell them apart)."""
+    from scipy.spatial import cKDTree
+
+    from pushpredict_core.compiled import _squared_distance
+
+    rng = np.random.default_rng(3)
+    for dims in (3, 7, 14, 21):
+        X = rng.normal(size=(3000, dims)) * rng.uniform(0.1, 10.0, dims)
+        Q = rng.normal(size=(40, dims)) * 2.0
+        dist, idx = cKDTree(X).query(Q, k=30)
+        ours = np.array([[np.sqrt(_squared_distance(Q[i], X[j])) for j in row] for i, row in enumerate(idx)])
+        np.testing.assert_array_equal(ours, dist)
+        if dims >= 8:
+            plain = np.sqrt(np.sum((Q[:, None, :] - X[idx]) ** 2, axis=-1))
+            assert np.any(plain != dist)
+
+
+def _walk(f: FactorDensity, start: np.ndarray, steps: int, scale: float, rng: np.random.Generator) -> list[np.ndarray]:
+    """Queries that drift as a rollout's do: small steps, quaternion blocks kept unit and w >= 0."""
+    out, q = [], start.copy()
+    for t in range(steps):
+        # every fifth step a jump, which the remembered rows may no longer cover
+        q = q + rng.normal(0.0, scale * (10.0 if t % 5 == 4 else 1.0), q.shape) * f.x_space_.bandwidth
+        for sl in f.x_space_.quat_blocks():
+            q[:, sl] /= np.linalg.norm(q[:, sl], axis=1, keepdims=True)
+            q[:, sl] *= np.where(q[:, sl.stop - 1:sl.stop] < 0, -1.0, 1.0)
+        out.append(q.copy())
+    return out
+
+
+@pytest.mark.parametrize("case", ["copies", "ties"])
+def test_remembered_neighbours_are_the_trees(case: str) -> None:
+    """Over a drifting sequence of queries, the searches answered from a NeighbourMemory give the
+    same samples and the same log weights, bit for bit, as the tree without memory and as brute
+    force; most are answered from memory.  ``copies``: quaternions far from w = 1 (sign copies in
+    the tree and query variants); ``ties``: every sample entered twice (equal distances)."""
+    from pushpredict_core.kde import MEMORY_TRIAL_STEPS, remembered_neighbours
+
+    rng = np.random.default_rng(5)
+    n = 1500
+    yaw = rng.uniform(-2.5, 2.5, n) if case == "copies" else rng.uniform(-0.6, 0.6, n)
+    tilt = rng.normal(0, 0.05, (n, 2))
+    first = Rotation.from_rotvec(np.column_stack([tilt, np.zeros(n)])) * Rotation.from_euler("z", yaw[:, None])
+    X = np.hstack([_vectors(first, rng.normal(0, 0.05, (n, 3)), "quat"),
+                   _vectors(Rotation.from_rotvec(rng.normal(0, 0.2, (n, 3))), rng.normal(0, 0.02, (n, 3)), "quat")])
+    Y = _vectors(Rotation.from_rotvec(rng.normal(0, 0.1, (n, 3))), rng.normal(0, 0.01, (n, 3)), "quat")
+    if case == "ties":
+        X, Y = np.vstack([X, X]), np.vstack([Y, Y])
+    f = FactorDensity(param="quat", n_x=2, H=0.6, m_max=20, max_distance=50.0).fit(X, Y)
+    assert f._projection() is None
+    if case == "copies":
+        assert f.tree_.n > X.shape[0]
+    queries = _walk(f, X[:6].copy(), 40, 0.02, rng)
+    bw = f.x_space_.bandwidth
+    with remembered_neighbours() as mem:
+        for t, q in enumerate(queries):
+            got_i, got_w = f.neighbours(q, fast=True, memory=mem)
+            ref_i, ref_w = f.neighbours(q, fast=True)
+            np.testing.assert_array_equal(got_i, ref_i)
+            np.testing.assert_array_equal(got_w, ref_w)
+            if t % 10 == 0:
+                for k in range(q.shape[0]):
+                    d = np.array([_brute_distance(q[k], X[j], bw, "quat") for j in range(X.shape[0])])
+                    np.testing.assert_allclose(np.sort(-2.0 * got_w[k]), np.sort(d)[:20], rtol=1e-9, atol=1e-9)
+    if case == "copies":
+        assert mem.reused + mem.asked == 6 * 40
+        assert mem.reused > 2 * mem.asked  # the memory answered most of them
+    else:  # ties are left to the tree, and after its trial steps the memory stands aside
+        assert (mem.reused, mem.asked) == (0, 6 * MEMORY_TRIAL_STEPS)
