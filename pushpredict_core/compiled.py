@@ -485,13 +485,29 @@ def _squared_distance(a: FloatArray, b: FloatArray) -> float:
 
 
 @_jit
+def tree_distances(coords: FloatArray, points: FloatArray, d_max: float) -> FloatArray:
+    """Distances ``(n, k)`` of query rows ``coords`` ``(n, D)`` to ``points`` ``(n, k, D)`` as the k-d
+    tree computes them (:func:`_squared_distance`), ``inf`` at ``sqrt(d_max)`` or farther."""
+    n, k = points.shape[0], points.shape[1]
+    out = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            acc = _squared_distance(coords[i], points[i, j])
+            out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
+    return out
+
+
+@_jit
 def remembered_merge(k: int, qowner: IntArray, coords: FloatArray, points: FloatArray, rows: IntArray,
-                     n_rows: int, owner: IntArray, m: int, n_samples: int, d_max: float,
-                     margin: float) -> tuple[IntArray, FloatArray, NDArray[np.bool_]]:
+                     dold: FloatArray, delta: FloatArray, n_rows: int, owner: IntArray, m: int,
+                     n_samples: int, d_max: float, margin: float) -> tuple[IntArray, FloatArray, NDArray[np.bool_]]:
     """:func:`merge_variants` over remembered tree rows: the ``m`` nearest distinct samples ``(k, m)``
     of each query among the tree rows ``rows`` ``(nq, kr)`` (``n_rows``: none) of its variant rows
     ``coords`` ``(nq, D)`` (tree coordinates; ``qowner`` ``(nq,)``); ``points`` ``(nq, kr, D)`` are
-    those rows' coordinates, copied together so that they are read from the cache.  Distances are
+    those rows' coordinates, copied together so that they are read from the cache; ``dold``
+    ``(nq, kr)`` their distances, ascending, to where the tree was asked and ``delta`` ``(nq,)`` how
+    far each variant row has moved since: a row with ``dold - delta`` beyond the ``m + 1`` nearest
+    distinct samples found first cannot be among them, so the scan of a variant row stops there.  Distances are
     computed as the k-d tree computes them (its summation order), rows at ``sqrt(d_max)`` or
     farther dropped; each sample at its smallest distance, ordered by distance and then sample
     index; index 0 and log weight ``-inf`` where missing.  Also ``clear`` ``(k,)``: no two of the
@@ -507,14 +523,37 @@ def remembered_merge(k: int, qowner: IntArray, coords: FloatArray, points: Float
     kr = rows.shape[1]
     for i in range(k):
         vrows = order[starts[i]:starts[i + 1]]
+        # an upper bound of the (m + 1)-th nearest distinct sample's distance: the farthest of the
+        # first m + 1 distinct samples met in remembered order
+        bound = np.inf
+        found = 0
+        far = 0.0
+        for r in vrows:
+            for j in range(kr):
+                t = rows[r, j]
+                if t >= n_rows or found > m:
+                    break
+                s = owner[t]
+                if not seen[s]:
+                    seen[s] = True
+                    found += 1
+                    far = max(far, math.sqrt(_squared_distance(coords[r], points[r, j])))
+        if found > m:
+            bound = far * (1.0 + margin) + margin
+        for r in vrows:
+            for j in range(kr):
+                t = rows[r, j]
+                if t >= n_rows:
+                    break
+                seen[owner[t]] = False
         d2 = np.empty(vrows.shape[0] * kr)
         so = np.empty(vrows.shape[0] * kr, dtype=np.int64)
         n = 0
         for r in vrows:
             for j in range(kr):
                 t = rows[r, j]
-                if t >= n_rows:
-                    continue
+                if t >= n_rows or dold[r, j] - delta[r] > bound:
+                    break  # missing rows come last; farther rows cannot be among the m + 1 nearest
                 acc = _squared_distance(coords[r], points[r, j])
                 if acc < d_max:
                     dist = math.sqrt(acc)

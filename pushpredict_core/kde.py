@@ -91,6 +91,7 @@ class _Remembered:
     coords: FloatArray  # (nq, D) the variant rows' tree coordinates when the tree was asked
     rows: IntArray  # (nq, k) tree rows it answered (``tree.n`` where missing)
     points: FloatArray  # (nq, k, D) their coordinates (copied together, so read from the cache)
+    dist: FloatArray  # (nq, k) their distances to ``coords``, ascending (``inf`` where missing)
     reach: FloatArray  # (nq,) every tree row not in ``rows`` is at least this far from ``coords``
     steps: int = 0  # queries made with this memory ...
     reused: int = 0  # ... and answered from it, over the query rows
@@ -447,6 +448,8 @@ class FactorDensity:
         self.scan_prep_: dict[str, Any] | None = None  # the scan's per-sample constants, made on first use
         self.ptree_: tuple[FloatArray, FloatArray, cKDTree] | None = None  # the projected tree, made on first use
         self.ptree_checked_ = False
+        # the memory's scan: the tree rows centred, their squared norms and the largest (first use)
+        self.screen_: tuple[FloatArray, FloatArray, FloatArray, float] | None = None
         if self.index == "tree":
             rows, owner = _variants(X, self.x_space_)
             if rows.shape[0] > TREE_COPY_BUDGET * X.shape[0]:
@@ -585,10 +588,11 @@ class FactorDensity:
         if same:
             assert ent is not None
             ent.steps += 1
-            i1, w1, clear = remembered_merge(k, qowner, coords, ent.points, ent.rows, self.tree_.n, self.owner_, m,
-                                             n_samples, float(self.d_max_), MEMORY_MARGIN)
+            moved = np.sqrt(np.sum((coords - ent.coords) ** 2, axis=1))
+            i1, w1, clear = remembered_merge(k, qowner, coords, ent.points, ent.rows, ent.dist, moved, self.tree_.n,
+                                             self.owner_, m, n_samples, float(self.d_max_), MEMORY_MARGIN)
             horizon = np.full(k, np.inf)
-            np.minimum.at(horizon, qowner, ent.reach - np.sqrt(np.sum((coords - ent.coords) ** 2, axis=1)))
+            np.minimum.at(horizon, qowner, ent.reach - moved)
             with np.errstate(invalid="ignore"):
                 mth = np.where(np.isfinite(w1[:, -1]), np.sqrt(np.maximum(-2.0 * w1[:, -1], 0.0)), np.inf)
             ok = clear & (np.minimum(mth, ub) < horizon)
@@ -605,30 +609,76 @@ class FactorDensity:
         remap[miss] = np.arange(n_miss)
         sub_owner = remap[qowner[sel]]
         kq = int(min(self.tree_.n, max(k_full, MEMORY_ROWS * m)))  # >= k_full: exact as the redo below
-        sidx, dist = self._tree_rows(coords[sel], kq, True, 0.0)
+        csel = coords[sel]
+        if kq < self.tree_.n:
+            sidx, dist, reach = self._screen_rows(csel, kq)
+        else:
+            sidx, dist = self._tree_rows(csel, kq, True, 0.0)
+            reach = np.full(csel.shape[0], ub)
         points = data[np.minimum(sidx, data.shape[0] - 1)]
-        i2, w2, clear2 = remembered_merge(n_miss, sub_owner, coords[sel], points, sidx, self.tree_.n, self.owner_,
-                                          m, n_samples, float(self.d_max_), MEMORY_MARGIN)
-        if not np.all(clear2):  # ties: the answer the tree gives without memory
+        i2, w2, clear2 = remembered_merge(n_miss, sub_owner, csel, points, sidx, dist, np.zeros(csel.shape[0]),
+                                          self.tree_.n, self.owner_, m, n_samples, float(self.d_max_), MEMORY_MARGIN)
+        # the screened rows hold a query's m nearest when its m-th is nearer than every row left out
+        horizon2 = np.full(n_miss, np.inf)
+        np.minimum.at(horizon2, sub_owner, reach)
+        with np.errstate(invalid="ignore"):
+            mth2 = np.where(np.isfinite(w2[:, -1]), np.sqrt(np.maximum(-2.0 * w2[:, -1], 0.0)), np.inf)
+        clear2 = clear2 & (np.minimum(mth2, ub) < horizon2)
+        if not np.all(clear2):  # ties, or beyond the screen: the answer the tree gives without memory
             u = np.flatnonzero(~clear2)
             i2[u], w2[u] = self.neighbours(x[np.flatnonzero(miss)[u]], fast=True)
         idx[miss], logw[miss] = i2, w2
-        reach = np.minimum(np.max(dist, axis=1), ub) * (1.0 - MEMORY_MARGIN)
         if same:
             assert ent is not None
-            ent.coords[sel], ent.rows[sel], ent.points[sel], ent.reach[sel] = coords[sel], sidx, points, reach
+            ent.coords[sel], ent.rows[sel], ent.points[sel], ent.reach[sel] = csel, sidx, points, reach
+            ent.dist[sel] = dist
         else:
             rows = np.full((qrows.shape[0], kq), self.tree_.n, dtype=np.int64)
             rows[sel] = sidx
             pts = np.zeros((qrows.shape[0], kq, data.shape[1]))
             pts[sel] = points
+            dists = np.full((qrows.shape[0], kq), np.inf)
+            dists[sel] = dist
             full_reach = np.full(qrows.shape[0], -np.inf)
             full_reach[sel] = reach
             old = memory.entries.get(id(self))
             memory.entries[id(self)] = _Remembered([f.copy() for f in flips], qowner.copy(), coords.copy(),
-                                                   rows, pts, full_reach, 1 + (old.steps if old else 0),
+                                                   rows, pts, dists, full_reach, 1 + (old.steps if old else 0),
                                                    old.reused if old else 0)
         return idx, logw
+
+    def _screen_rows(self, coords: FloatArray, kq: int) -> tuple[IntArray, FloatArray, FloatArray]:
+        """The ``kq`` tree rows nearest each query row ``coords`` ``(n, D)`` (tree coordinates) by a full
+        scan, for a :class:`NeighbourMemory`: rows ``(n, kq)`` in ascending distance (``tree.n`` at
+        ``sqrt(d_max)`` or farther), their distances as the tree computes them, and each row's reach
+        (every tree row left out is at least that far).
+
+        The scan ranks all rows by ``|c|^2 + |x|^2 - 2 c.x`` (one matrix product over the rows,
+        centred), which has a rounding error of a few ulps of ``|c|^2 + |x|^2``; the reach is the
+        smallest ranked value left out less a generous bound of that error, so the answer is exact.
+        Where a k-d tree cannot prune (many dimensions, queries away from the data) this costs a
+        fraction of a tree query of ``kq`` rows."""
+        from pushpredict_core.compiled import tree_distances
+
+        if self.screen_ is None:
+            mean = self.tree_.data.mean(axis=0)
+            centred = np.ascontiguousarray(self.tree_.data - mean)
+            norms = np.einsum("ij,ij->i", centred, centred)
+            self.screen_ = (mean, centred, norms, float(norms.max()))
+        mean, centred, norms, nmax = self.screen_
+        q = coords - mean
+        qq = np.einsum("ij,ij->i", q, q)
+        rank = qq[:, None] + norms[None, :] - 2.0 * (q @ centred.T)  # (n, rows)
+        part = np.argpartition(rank, kq, axis=1)
+        cand = part[:, :kq]
+        left = np.take_along_axis(rank, part[:, kq:kq + 1], axis=1)[:, 0]  # the smallest left out
+        reach = np.sqrt(np.maximum(left - 1e-9 * (qq + nmax) - 1e-12, 0.0))
+        dist = tree_distances(coords, self.tree_.data[cand], float(self.d_max_))
+        order = np.argsort(dist, axis=1, kind="stable")
+        rows = np.take_along_axis(cand, order, axis=1)
+        dist = np.take_along_axis(dist, order, axis=1)
+        rows[~np.isfinite(dist)] = self.tree_.n
+        return rows, dist, np.minimum(reach, np.sqrt(self.d_max_))
 
     def _projection(self) -> tuple[FloatArray, FloatArray, cKDTree] | None:
         """Mean ``(D,)``, principal directions ``(D, p)`` and a k-d tree of the tree rows' coordinates
