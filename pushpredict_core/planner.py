@@ -164,7 +164,9 @@ class PlannedPush:
 
     ``finger`` ``(T+1, 3)`` finger-centre path (table frame); ``start``/``end`` ``(3,)``;
     ``params`` (theta rad, offset m, length m); ``predicted_pos`` ``(T+1, 3)``,
-    ``predicted_quat`` ``(T+1, 4)``; ``cost`` (m); ``evaluated`` candidates; ``seconds`` planning time.
+    ``predicted_quat`` ``(T+1, 4)``; ``cost`` (m); ``evaluated`` candidates; ``seconds`` planning time
+    (wall) and ``cpu_seconds`` the CPU time of this process meanwhile (what the plan cost when
+    other jobs share the cores).
     """
 
     finger: FloatArray
@@ -176,6 +178,7 @@ class PlannedPush:
     cost: float
     evaluated: int
     seconds: float
+    cpu_seconds: float = 0.0
 
 
 def yaw_of(quat: ArrayLike) -> FloatArray:
@@ -280,7 +283,7 @@ def plan_push(
     if p0.shape != (3,) or q0.shape != (4,) or not (np.all(np.isfinite(p0)) and np.all(np.isfinite(q0))):
         raise ValidationError("planner: the object pose must be a finite (3,) position and (4,) quaternion")
     gen = np.random.default_rng(rng if rng is not None else st.seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     half = float(np.abs(shape.edges()[..., :2]).max()) + finger_radius
     if st.axis_deg is None:
         axis = float(np.arctan2(goal.y - p0[1], goal.x - p0[0]))
@@ -347,7 +350,7 @@ def plan_push(
                 face_p = counts / counts.sum()
     if best is None:
         raise ValidationError("planner: no candidate push line touches the object")
-    return replace(best, evaluated=evaluated, seconds=time.perf_counter() - t0)
+    return replace(best, evaluated=evaluated, seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
 def _spread(predictor: Any, paths: FloatArray, fq: FloatArray, p0: FloatArray, q0: FloatArray, k: int,

@@ -108,6 +108,9 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", help="rows to run: learned physics random")
     ap.add_argument("--symmetric-faces", choices=("on", "off"), default="on")
     ap.add_argument("--out", default="out/planning")
+    ap.add_argument("--engine", choices=("file", "numpy", "compiled", "fast"), default="file",
+                    help="rollout engine of a kernel model (default: the one saved in the model file; "
+                         "all give the same predictions, fast is the fastest)")
     args = ap.parse_args()
     if not (1 <= args.goals <= 1000 and 1 <= args.budget <= 100 and 4 <= args.candidates <= 4096):
         print("planning_bench: --goals in [1, 1000], --budget in [1, 100], --candidates in [4, 4096]", file=sys.stderr)
@@ -119,6 +122,11 @@ def main() -> int:
 
     world = load_world()
     model, _meta = load_model(args.model)
+    if args.engine != "file":
+        if not hasattr(model, "engine"):
+            print(f"planning_bench: --engine applies to kernel models, not {model.name}", file=sys.stderr)
+            return 2
+        model.engine = args.engine
     shape = model.shape_
     obj = world.object(shape.kind)
     fwd = FORWARD_DIR.get(shape.kind, (1.0, 0.0, 0.0))
@@ -149,12 +157,14 @@ def main() -> int:
 
     def summary(per: list[dict[str, Any]]) -> dict[str, Any]:
         times = [t for r in per for t in r["plan_s"]]
+        cpu = [t for r in per for t in r["plan_cpu_s"]]
         return {
             "goals_done": len(per),
             "success": float(np.mean([r["success"] for r in per])),
             "pushes": float(np.mean([r["pushes"] for r in per])),
             "final_e_pos_m": float(np.median([r["e_pos"] for r in per])),
             "median_plan_s": float(np.median(times)) if times else 0.0,
+            "median_plan_cpu_s": float(np.median(cpu)) if cpu else 0.0,
             "per_goal": per,
         }
 
@@ -184,6 +194,7 @@ def main() -> int:
             e_pos, e_yaw = pose_error(state["p"], state["q"], goal)
             per.append({"success": ep.success, "pushes": ep.pushes, "e_pos": float(e_pos),
                         "e_yaw_deg": float(np.degrees(e_yaw)), "plan_s": [p.seconds for p in ep.plans],
+                        "plan_cpu_s": [p.cpu_seconds for p in ep.plans],
                         "reason": ep.reason,
                         "goal": [goal.x, goal.y, goal.yaw], "start_yaw": yaw0,
                         "pushes_xy": [[p.start[:2].tolist(), p.end[:2].tolist()] for p in ep.plans],
@@ -196,11 +207,12 @@ def main() -> int:
     if "learned" in results:
         plot(results["learned"]["per_goal"][:3], shape, world.protocol.object_xy, z0, out / "planning.png")
         print(f"picture: {out / 'planning.png'}")
-    print("| planner model | success (2 cm, 10 deg) | mean pushes | median final error | median planning s per push |")
+    print("| planner model | success (2 cm, 10 deg) | mean pushes | median final error | median planning s per push "
+          "(wall / CPU) |")
     print("|---|---|---|---|---|")
     for name, r in results.items():
         print(f"| {name} | {100 * r['success']:.0f} % ({args.goals} goals) | {r['pushes']:.2f} | "
-              f"{100 * r['final_e_pos_m']:.1f} cm | {r['median_plan_s']:.2f} s |")
+              f"{100 * r['final_e_pos_m']:.1f} cm | {r['median_plan_s']:.2f} / {r['median_plan_cpu_s']:.2f} s |")
     return 0
 
 
