@@ -121,6 +121,7 @@ def main() -> int:
     from rig_sim.world import load_world
 
     world = load_world()
+    model: Any
     model, _meta = load_model(args.model)
     if args.engine != "file":
         if not hasattr(model, "engine"):
