@@ -398,10 +398,35 @@ def select(pop: FloatArray, val: FloatArray, best: FloatArray, stall: IntArray, 
 
 
 @_jit
+def _squared_distance(a: FloatArray, b: FloatArray) -> float:
+    """``|a - b|^2`` summed as ``scipy.spatial.cKDTree`` sums it: four partial sums over the columns
+    in blocks of four, added left to right, then the remaining columns (the same bits as the
+    distances the tree returns; tests/pushpredict_core/test_kde.py)."""
+    n = a.shape[0]
+    a0 = a1 = a2 = a3 = 0.0
+    i = 0
+    while i + 4 <= n:
+        e0, e1, e2, e3 = a[i] - b[i], a[i + 1] - b[i + 1], a[i + 2] - b[i + 2], a[i + 3] - b[i + 3]
+        a0 += e0 * e0
+        a1 += e1 * e1
+        a2 += e2 * e2
+        a3 += e3 * e3
+        i += 4
+    acc = a0 + a1 + a2 + a3
+    while i < n:
+        e = a[i] - b[i]
+        acc += e * e
+        i += 1
+    return acc
+
+
+@_jit
 def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: float) -> FloatArray:
     """Distances ``(n, k)`` of query rows ``coords`` ``(n, D)`` to the rows ``data[sidx]`` (``sidx``
     ``(n, k)``; ``data.shape[0]`` = not found), ``inf`` where not found or at least ``sqrt(d_max)``
-    (the squared differences summed in column order, as the k-d tree does)."""
+    (the squared differences summed as the k-d tree sums them, :func:`_squared_distance`: the same
+    bits as the plain tree's distances, so the projected tree's answers weigh samples exactly as
+    the plain tree's do)."""
     n, k = sidx.shape
     out = np.empty((n, k))
     for i in range(n):
@@ -410,10 +435,7 @@ def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: f
             if r >= data.shape[0]:
                 out[i, j] = np.inf
                 continue
-            acc = 0.0
-            for d in range(coords.shape[1]):
-                e = coords[i, d] - data[r, d]
-                acc += e * e
+            acc = _squared_distance(coords[i], data[r])
             out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
     return out
 
@@ -459,42 +481,6 @@ def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, o
         for t in range(n):
             seen[so[t]] = False
     return out_idx, out_logw
-
-
-@_jit
-def _squared_distance(a: FloatArray, b: FloatArray) -> float:
-    """``|a - b|^2`` summed as ``scipy.spatial.cKDTree`` sums it: four partial sums over the columns
-    in blocks of four, added left to right, then the remaining columns (the same bits as the
-    distances the tree returns; tests/pushpredict_core/test_kde.py)."""
-    n = a.shape[0]
-    a0 = a1 = a2 = a3 = 0.0
-    i = 0
-    while i + 4 <= n:
-        e0, e1, e2, e3 = a[i] - b[i], a[i + 1] - b[i + 1], a[i + 2] - b[i + 2], a[i + 3] - b[i + 3]
-        a0 += e0 * e0
-        a1 += e1 * e1
-        a2 += e2 * e2
-        a3 += e3 * e3
-        i += 4
-    acc = a0 + a1 + a2 + a3
-    while i < n:
-        e = a[i] - b[i]
-        acc += e * e
-        i += 1
-    return acc
-
-
-@_jit
-def tree_distances(coords: FloatArray, points: FloatArray, d_max: float) -> FloatArray:
-    """Distances ``(n, k)`` of query rows ``coords`` ``(n, D)`` to ``points`` ``(n, k, D)`` as the k-d
-    tree computes them (:func:`_squared_distance`), ``inf`` at ``sqrt(d_max)`` or farther."""
-    n, k = points.shape[0], points.shape[1]
-    out = np.empty((n, k))
-    for i in range(n):
-        for j in range(k):
-            acc = _squared_distance(coords[i], points[i, j])
-            out[i, j] = math.sqrt(acc) if acc < d_max else np.inf
-    return out
 
 
 @_jit

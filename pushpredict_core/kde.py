@@ -658,7 +658,7 @@ class FactorDensity:
         smallest ranked value left out less a generous bound of that error, so the answer is exact.
         Where a k-d tree cannot prune (many dimensions, queries away from the data) this costs a
         fraction of a tree query of ``kq`` rows."""
-        from pushpredict_core.compiled import tree_distances
+        from pushpredict_core.compiled import row_distances
 
         if self.screen_ is None:
             mean = self.tree_.data.mean(axis=0)
@@ -673,7 +673,7 @@ class FactorDensity:
         cand = part[:, :kq]
         left = np.take_along_axis(rank, part[:, kq:kq + 1], axis=1)[:, 0]  # the smallest left out
         reach = np.sqrt(np.maximum(left - 1e-9 * (qq + nmax) - 1e-12, 0.0))
-        dist = tree_distances(coords, self.tree_.data[cand], float(self.d_max_))
+        dist = row_distances(coords, self.tree_.data, cand, float(self.d_max_))
         order = np.argsort(dist, axis=1, kind="stable")
         rows = np.take_along_axis(cand, order, axis=1)
         dist = np.take_along_axis(dist, order, axis=1)

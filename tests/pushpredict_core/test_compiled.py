@@ -187,6 +187,12 @@ def test_fast_rollouts_equal_numpy_rollouts(name: str, data) -> None:
     assert m.factors_[0].ptree_ is not None  # the first factor's planar rows were projected
     for a, b in zip(out["numpy"], out["fast"], strict=True):
         np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+    m.engine = "compiled"
+    plain = m.rollout(fp, fq, op, oq, rng=3)
+    # the projected tree's distances are summed as the plain tree sums them: fast and compiled
+    # weigh the same samples with the same bits, so their predictions agree exactly
+    for a, b in zip(plain, out["fast"], strict=True):
+        np.testing.assert_array_equal(b, a)
 
 
 def test_engine_setting_is_checked(data) -> None:
