@@ -53,6 +53,25 @@ class RandomPlanner:
         return pos, np.repeat(oq[:, None, :], t1, axis=1).copy(), np.ones((n, t1))
 
 
+def mujoco_replay(rig: Any, finger: np.ndarray, pos: np.ndarray, quat: np.ndarray,
+                  rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Execute a finger path ``(T+1, 3)`` sampled at ``rate_hz`` in a MuJoCo rig
+    (:class:`rig_sim.mujoco_rig.MujocoRig`) from the object pose ``pos`` ``(3,)``, ``quat`` ``(4,)``:
+    the finger's target is interpolated linearly per physics step, as the PyBullet replay does;
+    returns the object's final pose."""
+    rig.place_object(pos, quat)
+    rig.set_finger(finger[0])
+    per = rate_hz * rig.dt
+    n_sub = round(1.0 / per)
+    if abs(1.0 / per - n_sub) > 1e-9:
+        raise ValueError(f"MuJoCo physics rate {1 / rig.dt:g} Hz is not a multiple of {rate_hz:g} Hz")
+    for k in range(finger.shape[0] - 1):
+        for j in range(1, n_sub + 1):
+            rig.command_finger(finger[k] + (finger[k + 1] - finger[k]) * (j / n_sub))
+            rig.step()
+    return rig.object_pose()
+
+
 def plot(goals: list[dict[str, Any]], shape: Any, xy0: Any, z0: float, path: Path) -> None:
     """Top view of a few closed-loop sequences: the object's footprint rectangle after each push
     (observed, solid), the model's prediction for that push (dashed), the finger lines and the goal."""
@@ -108,6 +127,9 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", help="rows to run: learned physics random")
     ap.add_argument("--symmetric-faces", choices=("on", "off"), default="on")
     ap.add_argument("--out", default="out/planning")
+    ap.add_argument("--world-engine", choices=("pybullet", "mujoco"), default="pybullet",
+                    help="the engine that executes the chosen pushes (the reality); the physics baseline "
+                         "stays PyBullet, so with mujoco it no longer shares the world's engine")
     ap.add_argument("--engine", choices=("file", "numpy", "compiled", "fast"), default="file",
                     help="rollout engine of a kernel model (default: the one saved in the model file; "
                          "all give the same predictions, fast is the fastest)")
@@ -130,6 +152,11 @@ def main() -> int:
         model.engine = args.engine
     shape = model.shape_
     obj = world.object(shape.kind)
+    mj_rig: Any = None
+    if args.world_engine == "mujoco":
+        from rig_sim.mujoco_rig import MujocoRig
+
+        mj_rig = MujocoRig(shape, obj.physics, world=world)
     fwd = FORWARD_DIR.get(shape.kind, (1.0, 0.0, 0.0))
     fwd_deg = float(np.degrees(np.arctan2(fwd[1], fwd[0])))
     radius = float(model.finger_radius)
@@ -172,7 +199,8 @@ def main() -> int:
     def write(complete: bool) -> None:
         """planning.json after every goal (a stopped run keeps the goals it finished)."""
         tmp = out / ".planning.json.tmp"
-        tmp.write_text(json.dumps({"object": shape.kind, "goals": args.goals, "budget": args.budget,
+        tmp.write_text(json.dumps({"object": shape.kind, "world_engine": args.world_engine,
+                                   "goals": args.goals, "budget": args.budget,
                                    "candidates": args.candidates, "symmetric_faces": args.symmetric_faces,
                                    "seed": args.seed, "complete": complete, "results": results}, indent=1))
         tmp.replace(out / "planning.json")
@@ -187,6 +215,10 @@ def main() -> int:
                 return state["p"].copy(), state["q"].copy()
 
             def execute(plan: PlannedPush, state: dict[str, np.ndarray] = state) -> None:
+                if mj_rig is not None:
+                    state["p"], state["q"] = mujoco_replay(mj_rig, plan.finger, state["p"], state["q"],
+                                                           settings.rate_hz)
+                    return
                 pos, quat = replay(shape, plan.finger, state["p"], state["q"], obj.physics, world=world, settle=False)
                 state["p"], state["q"] = pos[-1], quat[-1]
 
