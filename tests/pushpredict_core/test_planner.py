@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -69,6 +71,9 @@ def test_plan_push_finds_the_straight_push_of_the_right_length() -> None:
     e_pos, _ = pose_error(plan.predicted_pos[-1], plan.predicted_quat[-1], goal)
     assert e_pos < 0.01
     assert plan.evaluated == 96
+    # the process's CPU time during the plan: positive, at most its wall time on every core (plus the
+    # clocks' resolution)
+    assert 0.0 < plan.cpu_seconds <= plan.seconds * (os.cpu_count() or 1) + 0.02
     direction = plan.end - plan.start
     assert abs(np.arctan2(direction[1], direction[0]) - np.arctan2(0.03, 0.12)) < 0.15
 
