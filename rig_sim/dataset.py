@@ -28,6 +28,7 @@ from rig_sim.noise import observe
 from rig_sim.objects import resting_height
 from rig_sim.protocol import check_kind, initial_yaw, sample_push
 from rig_sim.scene import Recording, Rig
+from rig_sim.workers import die_with_parent
 from rig_sim.world import OBJECT_IDS, ObjectConfig, ObjectPhysics, WorldConfig, load_world
 
 FloatArray = NDArray[np.float64]
@@ -291,7 +292,7 @@ def iter_pushes(
         for t in tasks:
             yield _worker(t)
         return
-    with _context().Pool(processes=int(jobs)) as pool:
+    with _context().Pool(processes=int(jobs), initializer=die_with_parent) as pool:
         yield from pool.imap(_worker, tasks, chunksize=1)
 
 

@@ -28,6 +28,7 @@ from pushpredict.experiments.settings import make
 from pushpredict.experiments.spec import Variant
 from pushpredict_core.episode import Episode
 from pushpredict_core.errors import PushPredictError, ValidationError
+from rig_sim.workers import die_with_parent
 
 #: Points sampled on the object's surface per scored push.
 N_POINTS = 200
@@ -330,7 +331,8 @@ def execute(
     elif todo and jobs > 1:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=die_with_parent) as pool:
             futs2 = {pool.submit(run_job, [cells[i] for i in m]): j for j, m in enumerate(todo)}
             for fut2 in as_completed(futs2):
                 done(todo[futs2[fut2]], fut2.result())

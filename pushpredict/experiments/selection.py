@@ -22,6 +22,7 @@ from pushpredict.experiments.data import ensure_dataset
 from pushpredict.experiments.episodes import load
 from pushpredict.experiments.settings import make, variant_settings
 from pushpredict.experiments.spec import DataSpec, Experiment, Profile, Variant, bandwidth_spec
+from rig_sim.workers import die_with_parent
 
 
 def selection_grids(variants: Iterable[Variant], prof: Profile) -> dict[str, tuple[str, tuple[float, ...]]]:
@@ -144,7 +145,8 @@ def learned_bandwidths(
     found: dict[int, tuple[Any, Any]] = {}
     bar = tqdm(total=len(jobs_), desc="bandwidths", unit="fit", disable=not progress)
     if jobs > 1 and len(jobs_) > 1:  # independent fits: one per worker process
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=die_with_parent) as pool:
             futs = {pool.submit(_fit_bandwidths, v, prof, path): i for i, (v, _key, path) in enumerate(jobs_)}
             for fut in as_completed(futs):
                 found[futs[fut]] = fut.result()

@@ -1,0 +1,81 @@
+"""Pool workers die with their parent (rig_sim.workers.die_with_parent)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+PARENT = textwrap.dedent(
+    """
+    import multiprocessing as mp, os, sys, time
+    from concurrent.futures import ProcessPoolExecutor
+    from rig_sim.workers import die_with_parent
+
+    def task(path):
+        with open(path, "w") as f:
+            f.write(str(os.getpid()))
+        time.sleep(120)
+
+    if __name__ == "__main__":
+        init = die_with_parent if sys.argv[2] == "on" else None
+        pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=init)
+        pool.submit(task, sys.argv[1])
+        time.sleep(120)
+    """
+)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie waiting for its (new) parent counts as gone
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def _worker_after_parent_killed(tmp_path: Path, initializer: str) -> tuple[int, bool]:
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    pid_file = tmp_path / f"worker-{initializer}.pid"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    parent = subprocess.Popen([sys.executable, str(script), str(pid_file), initializer], env=env)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (pid_file.exists() and pid_file.read_text()):
+            assert time.monotonic() < deadline, "the worker did not start"
+            assert parent.poll() is None, "the parent exited early"
+            time.sleep(0.05)
+        worker = int(pid_file.read_text())
+        assert _alive(worker)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(10)
+        deadline = time.monotonic() + 10.0
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return worker, _alive(worker)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait(10)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux only")
+def test_workers_die_with_their_killed_parent(tmp_path: Path) -> None:
+    """With the initializer a worker is gone within 10 s of a kill -9 of its parent; without it (the
+    control, so the test can tell the two apart) the worker keeps running."""
+    worker, alive = _worker_after_parent_killed(tmp_path, "off")
+    try:
+        assert alive, "control: without the initializer the orphaned worker should still run"
+    finally:
+        if alive:
+            os.kill(worker, signal.SIGKILL)
+    _worker, alive = _worker_after_parent_killed(tmp_path, "on")
+    assert not alive
