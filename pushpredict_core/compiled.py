@@ -441,6 +441,14 @@ def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: f
 
 
 @_jit
+def _by_owner(qowner: IntArray, k: int) -> tuple[IntArray, IntArray]:
+    """Variant rows grouped by query: ``order`` ``(nq,)`` and ``starts`` ``(k + 1,)`` (query ``i``'s rows
+    are ``order[starts[i]:starts[i + 1]]``, in their original order)."""
+    order = np.argsort(qowner, kind="mergesort")
+    return order, np.searchsorted(qowner[order], np.arange(k + 1))
+
+
+@_jit
 def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, owner: IntArray,
                    m: int, n_samples: int) -> tuple[IntArray, FloatArray]:
     """kde._merge: the ``m`` nearest distinct samples ``(k, m)`` of each query from the tree answers
@@ -451,8 +459,7 @@ def merge_variants(k: int, qowner: IntArray, dist: FloatArray, sidx: IntArray, o
     out_idx = np.zeros((k, m), dtype=np.int64)
     out_logw = np.full((k, m), -np.inf)
     seen = np.zeros(n_samples, dtype=np.bool_)
-    order = np.argsort(qowner, kind="mergesort")
-    starts = np.searchsorted(qowner[order], np.arange(k + 1))
+    order, starts = _by_owner(qowner, k)
     kq = dist.shape[1]
     for i in range(k):
         rows = order[starts[i]:starts[i + 1]]
@@ -504,8 +511,7 @@ def remembered_merge(k: int, qowner: IntArray, coords: FloatArray, points: Float
     out_logw = np.full((k, m), -np.inf)
     clear = np.ones(k, dtype=np.bool_)
     seen = np.zeros(n_samples, dtype=np.bool_)
-    order = np.argsort(qowner, kind="mergesort")
-    starts = np.searchsorted(qowner[order], np.arange(k + 1))
+    order, starts = _by_owner(qowner, k)
     kr = rows.shape[1]
     for i in range(k):
         vrows = order[starts[i]:starts[i + 1]]
