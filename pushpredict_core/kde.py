@@ -74,6 +74,10 @@ PROJECT_MIN_DIMS = 8
 #: a remembered neighbour search (:class:`NeighbourMemory`) asks the tree for this many times
 #: ``m_max`` rows, so that the next steps of a rollout find their ``m_max`` nearest among them
 MEMORY_ROWS = 4
+#: the memory serves factors on the plain tree, and on the projected tree where it keeps at least
+#: this many dimensions (measured: at 17 of 21 a projected query of 100 rows costs about 0.5 ms and
+#: the memory pays 1.6x on a plan; at 10 of 21 it costs under 0.1 ms and the memory loses 10-25 %)
+MEMORY_MIN_DIMS = 14
 #: after this many steps a factor whose queries were mostly not answered from memory (under half:
 #: fast-changing inputs, or exact ties, as in noise-free data) is searched without it
 MEMORY_TRIAL_STEPS = 10
@@ -108,8 +112,9 @@ class NeighbourMemory:
     ``reach``: its farthest answer), so when the ``m``-th nearest remembered row is nearer than
     that, the answer is the tree's, exactly (the same samples, distances computed the same way,
     ordered by distance and then sample index).  Otherwise the tree is asked again.  Used by the
-    ``fast`` engine of the kernel predictors, for factors searched with the plain k-d tree (the
-    projected tree answers fast enough), and only while it pays (:data:`MEMORY_TRIAL_STEPS`);
+    ``fast`` engine of the kernel predictors, for factors searched with the plain k-d tree or a
+    projected one of at least :data:`MEMORY_MIN_DIMS` dimensions (a lower-dimensional projected
+    tree answers fast enough), and only while it pays (:data:`MEMORY_TRIAL_STEPS`);
     ``asked`` and ``reused`` count the query rows.
     """
 
@@ -545,7 +550,8 @@ class FactorDensity:
         # fast: ask for m rows first (sign copies of one sample are rarely both that near; the
         # horizon check below asks again where they were): on the bench's pushes no query was asked again
         k0 = int(min(k_full, m if fast else m * min(self.max_variants_, 2)))
-        if memory is not None and fast and eps == 0.0 and self._projection() is None:
+        proj = self._projection() if fast else None
+        if memory is not None and fast and eps == 0.0 and (proj is None or proj[1].shape[1] >= MEMORY_MIN_DIMS):
             ent = memory.entries.get(id(self))
             if ent is None or ent.steps < MEMORY_TRIAL_STEPS or 2 * ent.reused >= ent.steps * x.shape[0]:
                 return self._remembered(x, flips, qrows, qowner, m, k_full, memory)
@@ -565,7 +571,7 @@ class FactorDensity:
         self, x: FloatArray, flips: list[NDArray[np.bool_]], qrows: FloatArray, qowner: IntArray, m: int,
         k_full: int, memory: NeighbourMemory,
     ) -> tuple[IntArray, FloatArray]:
-        """:meth:`neighbours` (fast, exact, the plain tree) with a :class:`NeighbourMemory`.
+        """:meth:`neighbours` (fast, exact) with a :class:`NeighbourMemory`.
 
         A query is answered from the remembered rows when they provably hold its ``m`` nearest
         samples and the answer is unambiguous (no two of the ``m + 1`` nearest distinct samples at
@@ -612,8 +618,11 @@ class FactorDensity:
         csel = coords[sel]
         if kq < self.tree_.n:
             sidx, dist, reach = self._screen_rows(csel, kq)
-        else:
+        else:  # every row: the tree's answer is all of them (sorted here: the projected tree's is not)
             sidx, dist = self._tree_rows(csel, kq, True, 0.0)
+            order = np.argsort(dist, axis=1, kind="stable")
+            sidx, dist = np.take_along_axis(sidx, order, axis=1), np.take_along_axis(dist, order, axis=1)
+            sidx[~np.isfinite(dist)] = self.tree_.n
             reach = np.full(csel.shape[0], ub)
         points = data[np.minimum(sidx, data.shape[0] - 1)]
         i2, w2, clear2 = remembered_merge(n_miss, sub_owner, csel, points, sidx, dist, np.zeros(csel.shape[0]),

@@ -318,13 +318,14 @@ def _walk(f: FactorDensity, start: np.ndarray, steps: int, scale: float, rng: np
     return out
 
 
-@pytest.mark.parametrize("case", ["copies", "ties"])
+@pytest.mark.parametrize("case", ["copies", "ties", "projected"])
 def test_remembered_neighbours_are_the_trees(case: str) -> None:
     """Over a drifting sequence of queries, the searches answered from a NeighbourMemory give the
     same samples and the same log weights, bit for bit, as the tree without memory and as brute
     force; most are answered from memory.  ``copies``: quaternions far from w = 1 (sign copies in
-    the tree and query variants); ``ties``: every sample entered twice (equal distances)."""
-    from pushpredict_core.kde import MEMORY_TRIAL_STEPS, remembered_neighbours
+    the tree and query variants); ``ties``: every sample entered twice (equal distances);
+    ``projected``: rows in a 20-dimensional subspace, searched with the projected tree."""
+    from pushpredict_core.kde import MEMORY_MIN_DIMS, MEMORY_TRIAL_STEPS, remembered_neighbours
 
     rng = np.random.default_rng(5)
     n = 1500
@@ -336,8 +337,17 @@ def test_remembered_neighbours_are_the_trees(case: str) -> None:
     Y = _vectors(Rotation.from_rotvec(rng.normal(0, 0.1, (n, 3))), rng.normal(0, 0.01, (n, 3)), "quat")
     if case == "ties":
         X, Y = np.vstack([X, X]), np.vstack([Y, Y])
-    f = FactorDensity(param="quat", n_x=2, H=0.6, m_max=20, max_distance=50.0).fit(X, Y)
-    assert f._projection() is None
+    n_x = 2
+    if case == "projected":  # a third block whose height is constant: rows span 20 of 21 dimensions
+        third = _vectors(Rotation.from_rotvec(rng.normal(0, 0.2, (n, 3))), rng.normal(0, 0.02, (n, 3)), "quat")
+        third[:, 2] = 0.01
+        X, n_x = np.hstack([X, third]), 3
+    f = FactorDensity(param="quat", n_x=n_x, H=0.6, m_max=20, max_distance=50.0).fit(X, Y)
+    proj = f._projection()
+    if case == "projected":
+        assert proj is not None and proj[1].shape[1] == 20 >= MEMORY_MIN_DIMS
+    else:
+        assert proj is None
     if case == "copies":
         assert f.tree_.n > X.shape[0]
     queries = _walk(f, X[:6].copy(), 40, 0.02, rng)
@@ -352,7 +362,7 @@ def test_remembered_neighbours_are_the_trees(case: str) -> None:
                 for k in range(q.shape[0]):
                     d = np.array([_brute_distance(q[k], X[j], bw, "quat") for j in range(X.shape[0])])
                     np.testing.assert_allclose(np.sort(-2.0 * got_w[k]), np.sort(d)[:20], rtol=1e-9, atol=1e-9)
-    if case == "copies":
+    if case in ("copies", "projected"):
         assert mem.reused + mem.asked == 6 * 40
         assert mem.reused > 2 * mem.asked  # the memory answered most of them
     else:  # ties are left to the tree, and after its trial steps the memory stands aside
