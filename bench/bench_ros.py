@@ -8,10 +8,10 @@ the launcher, then measures from this process:
   and for a KDEF-GA model trained on 8 simulated pushes;
 - the named baseline: a std_srvs/Trigger round trip to the arm driver (``/pushpredict/stop``)
   in the same run, and the ratio of the PredictPush transport overhead to it;
-- PredictPushes (64 candidates fanned about the default push, 150 steps) with the compiled
+- PredictPushes (64 candidates fanned about the default push, 150 steps) with the default (fast)
   KDEF-GA model, without and with 8 sampled rollouts per candidate, against 64 PredictPush calls
   one after the other (estimated from the single-call median of the same run); PredictPush with
-  the numpy reference engine against the compiled one (same fitted model);
+  the numpy reference engine against the fast one (same fitted model);
 - the JointState publish rate, idle and during a push, against the configured 30 Hz.
 
     .venv/bin/python bench/bench_ros.py [--single 20] [--many 3]
@@ -116,7 +116,7 @@ def main() -> int:
         for label, model, n in (
             ("attached baseline", "attached", 100),
             ("KDEF-GA (8 pushes), numpy reference engine", "model_0001", n_single),
-            ("KDEF-GA (8 pushes), compiled engine", "model_0000", n_single),
+            ("KDEF-GA (8 pushes), fast engine (the default)", "model_0000", n_single),
         ):
             if model.startswith("model_"):
                 assert client.load_model(model).success
@@ -132,7 +132,7 @@ def main() -> int:
                 comp.append(r.compute_time)
                 assert r.success and len(r.predicted_path.poses) == 151, r.message
             rows.append((label, n, rtt, comp))
-        # PredictPushes with the compiled KDEF-GA model (loaded last above)
+        # PredictPushes with the default (fast) KDEF-GA model (loaded last above)
         from pushpredict.commands.ros import fan_of_pushes
 
         fan = fan_of_pushes(push, pos, 64)
@@ -186,13 +186,13 @@ def main() -> int:
     single = statistics.median(rows[2][2])
     for k, n, rtt, comp in many:
         print(
-            f"PredictPushes 64 candidates x 150 steps, {k} sampled rollouts each, KDEF-GA compiled: round trip "
+            f"PredictPushes 64 candidates x 150 steps, {k} sampled rollouts each, KDEF-GA fast: round trip "
             f"median {statistics.median(rtt):.2f} s, compute median {statistics.median(comp):.2f} s (n={n}); "
             f"64 PredictPush calls one after the other would take {64 * single:.1f} s "
             f"(ratio {64 * single / statistics.median(rtt):.1f}x)"
         )
     print(
-        f"ratio numpy/compiled engine, PredictPush KDEF-GA round trip: "
+        f"ratio numpy/fast engine, PredictPush KDEF-GA round trip: "
         f"{statistics.median(rows[1][2]) / single:.2f}x"
     )
     print("targets (issue 16): PredictPush KDEF-GA <= 150 ms; PredictPushes 64 candidates <= 3 s, with 8 samples "
