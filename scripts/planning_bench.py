@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pushpredict_core.errors import ValidationError  # noqa: E402
 from pushpredict_core.modelfile import load_model  # noqa: E402
 from pushpredict_core.planner import Goal, PlannedPush, PlannerSettings, pose_error, push_to_goal  # noqa: E402
 from pushpredict_core.predictors.base import make_predictor  # noqa: E402
@@ -127,6 +129,8 @@ def main() -> int:
     ap.add_argument("--only", nargs="*", help="rows to run: learned physics random")
     ap.add_argument("--symmetric-faces", choices=("on", "off"), default="on")
     ap.add_argument("--out", default="out/planning")
+    ap.add_argument("--yaw-weight", type=float, default=None,
+                    help="the planner's cost per radian of yaw error (m/rad; default: PlannerSettings')")
     ap.add_argument("--world-engine", choices=("pybullet", "mujoco"), default="pybullet",
                     help="the engine that executes the chosen pushes (the reality); the physics baseline "
                          "stays PyBullet, so with mujoco it no longer shares the world's engine")
@@ -168,6 +172,13 @@ def main() -> int:
         rows = {k: v for k, v in rows.items() if k in args.only}
     settings = PlannerSettings(candidates=args.candidates, iterations=2, cone_deg=100.0, axis_deg=fwd_deg,
                                axis_in_object=True, symmetric_faces=args.symmetric_faces == "on", seed=args.seed)
+    if args.yaw_weight is not None:
+        settings = replace(settings, yaw_weight=args.yaw_weight)
+    try:
+        settings.check()
+    except ValidationError as exc:
+        print(f"planning_bench: {exc}", file=sys.stderr)
+        return 2
     rng = np.random.default_rng(args.seed)
     z0 = resting_height(shape)
     goals = []
@@ -200,6 +211,7 @@ def main() -> int:
         """planning.json after every goal (a stopped run keeps the goals it finished)."""
         tmp = out / ".planning.json.tmp"
         tmp.write_text(json.dumps({"object": shape.kind, "world_engine": args.world_engine,
+                                   "yaw_weight": settings.yaw_weight,
                                    "goals": args.goals, "budget": args.budget,
                                    "candidates": args.candidates, "symmetric_faces": args.symmetric_faces,
                                    "seed": args.seed, "complete": complete, "results": results}, indent=1))
