@@ -124,6 +124,11 @@ def predictions_json(resp: PredictPushes.Response) -> dict[str, Any]:
     }
 
 
+#: attempts of an ExecutePush goal request without an answer, and the wait for each (s)
+GOAL_ATTEMPTS = 3
+GOAL_WAIT_S = 10.0
+
+
 class SuiteClient:
     """Calls into a running node suite (same ROS domain, local discovery).
 
@@ -257,6 +262,21 @@ class SuiteClient:
 
         return self._wait(self._executor.create_task(send), timeout, what)
 
+    def _send_goal(self, client: Any, goal: Any, what: str, **kwargs: Any) -> Any:
+        """Send an action goal; returns its goal handle.  A request without an answer within
+        ``GOAL_WAIT_S`` is sent again as a new goal, up to ``GOAL_ATTEMPTS`` times: rmw_fastrtps gives
+        up sending a response after 100 ms when the server has not yet matched this (new) client's
+        response reader, and rclpy's action server then drops the goal without executing it
+        (``ActionServer._execute_goal_request``).  A goal whose answer was only late does execute,
+        and both servers refuse a second goal while one runs (busy): never two pushes."""
+        for k in range(GOAL_ATTEMPTS):
+            try:
+                return self._in_executor(lambda: client.send_goal_async(goal, **kwargs), GOAL_WAIT_S, what)
+            except CallError:
+                if k == GOAL_ATTEMPTS - 1:
+                    raise
+        raise CallError(f"{what}: no attempts made")
+
     def _call(self, client: Any, request: Any, timeout: float, what: str, attempts: int = 1) -> Any:
         """Call a service; with ``attempts > 1`` an unanswered request is sent again (for
         idempotent calls: a server that just restarted may not have matched us yet, and a
@@ -344,9 +364,7 @@ class SuiteClient:
         goal.end = Point(x=float(e[0]), y=float(e[1]), z=float(e[2]))
         if not self.push_client.wait_for_server(timeout_sec=10.0):
             raise CallError(f"push: action {C.EXECUTE_PUSH} not available")
-        handle = self._in_executor(
-            lambda: self.push_client.send_goal_async(goal), 10.0, "push (goal)"
-        )
+        handle = self._send_goal(self.push_client, goal, "push (goal)")
         if not handle.accepted:
             raise CallError("push: goal rejected by the arm driver")
         return self._in_executor(handle.get_result_async, timeout, "push").result
@@ -403,10 +421,8 @@ class SuiteClient:
         goal = PushToGoal.Goal(x=float(x), y=float(y), yaw=float(yaw or 0.0), use_yaw=yaw is not None,
                                tol_pos=float(tol_pos), tol_yaw=float(tol_yaw), budget=int(budget))
         feedback: list[Any] = []
-        handle = self._in_executor(
-            lambda: client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback)),
-            10.0, "push_to_goal (goal)",
-        )
+        handle = self._send_goal(client, goal, "push_to_goal (goal)",
+                                 feedback_callback=lambda m: feedback.append(m.feedback))
         if not handle.accepted:
             raise CallError("push_to_goal: goal rejected by the planner")
         finished = threading.Event()
