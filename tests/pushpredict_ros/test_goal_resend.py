@@ -13,11 +13,11 @@ import pytest
 
 
 def _server(context: Any, dropped: list[int], executed: list[str]) -> tuple[Any, Any, threading.Thread]:
+    from pushpredict_interfaces.action import ExecutePush
     from rclpy.action import ActionServer
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from pushpredict_interfaces.action import ExecutePush
     from pushpredict_ros import common as C
 
     class DroppingFirstGoal(ActionServer):  # type: ignore[misc]
