@@ -267,8 +267,8 @@ class SuiteClient:
         ``GOAL_WAIT_S`` is sent again as a new goal, up to ``GOAL_ATTEMPTS`` times: rmw_fastrtps gives
         up sending a response after 100 ms when the server has not yet matched this (new) client's
         response reader, and rclpy's action server then drops the goal without executing it
-        (``ActionServer._execute_goal_request``).  A goal whose answer was only late does execute,
-        and both servers refuse a second goal while one runs (busy): never two pushes."""
+        (``ActionServer._execute_goal_request``).  A goal whose answer was only late (its server
+        stalled) does execute, and both servers refuse a second goal as busy while one runs."""
         for k in range(GOAL_ATTEMPTS):
             try:
                 return self._in_executor(lambda: client.send_goal_async(goal, **kwargs), GOAL_WAIT_S, what)
