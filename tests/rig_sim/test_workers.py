@@ -41,7 +41,7 @@ def _alive(pid: int) -> bool:
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-def _worker_after_parent_killed(tmp_path: Path, initializer: str) -> tuple[int, bool]:
+def _worker_after_parent_killed(tmp_path: Path, initializer: str, wait: float) -> tuple[int, bool]:
     script = tmp_path / "parent.py"
     script.write_text(PARENT)
     pid_file = tmp_path / f"worker-{initializer}.pid"
@@ -57,7 +57,7 @@ def _worker_after_parent_killed(tmp_path: Path, initializer: str) -> tuple[int, 
         assert _alive(worker)
         parent.send_signal(signal.SIGKILL)
         parent.wait(10)
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + wait
         while _alive(worker) and time.monotonic() < deadline:
             time.sleep(0.05)
         return worker, _alive(worker)
@@ -70,12 +70,12 @@ def _worker_after_parent_killed(tmp_path: Path, initializer: str) -> tuple[int, 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux only")
 def test_workers_die_with_their_killed_parent(tmp_path: Path) -> None:
     """With the initializer a worker is gone within 10 s of a kill -9 of its parent; without it (the
-    control, so the test can tell the two apart) the worker keeps running."""
-    worker, alive = _worker_after_parent_killed(tmp_path, "off")
+    control, so the test can tell the two apart) the worker still runs 2 s after."""
+    worker, alive = _worker_after_parent_killed(tmp_path, "off", 2.0)
     try:
         assert alive, "control: without the initializer the orphaned worker should still run"
     finally:
         if alive:
             os.kill(worker, signal.SIGKILL)
-    _worker, alive = _worker_after_parent_killed(tmp_path, "on")
+    _worker, alive = _worker_after_parent_killed(tmp_path, "on", 10.0)
     assert not alive
