@@ -21,8 +21,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from collections.abc import Callable
-from contextlib import nullcontext
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from statistics import median
 from typing import Any
@@ -93,12 +93,12 @@ def main() -> int:
     memories: list[kde.NeighbourMemory] = []
     scope = model.rollout_scope
 
-    def counting() -> Any:
-        cm = scope()
-        mem = cm.__enter__()
-        if isinstance(mem, kde.NeighbourMemory):
-            memories.append(mem)
-        return _Wrap(cm, mem)
+    @contextmanager
+    def counting() -> Iterator[Any]:
+        with scope() as mem:
+            if isinstance(mem, kde.NeighbourMemory):
+                memories.append(mem)
+            yield mem
 
     print("| task | with memory | without | ratio | answered from memory | largest difference |")
     print("|---|---|---|---|---|---|")
@@ -121,19 +121,6 @@ def main() -> int:
               f"{100 * share:.0f} % | {diff:.3g} |", flush=True)
     print("targets: issue 16, one rollout <= 0.1 s; issue 17, a plan of 64 candidates <= 5 s on one core")
     return 0
-
-
-class _Wrap:
-    """A rollout scope entered already (so its memory could be counted): exits it."""
-
-    def __init__(self, cm: Any, mem: Any) -> None:
-        self.cm, self.mem = cm, mem
-
-    def __enter__(self) -> Any:
-        return self.mem
-
-    def __exit__(self, *exc: Any) -> Any:
-        return self.cm.__exit__(*exc)
 
 
 if __name__ == "__main__":

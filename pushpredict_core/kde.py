@@ -144,6 +144,17 @@ def current_memory() -> NeighbourMemory | None:
     return _MEMORY.get()
 
 
+def _within_reach(logw: FloatArray, qowner: IntArray, reach: FloatArray, ub: float) -> NDArray[np.bool_]:
+    """Per query ``(K,)``: its ``m``-th distance (from the log weights ``(K, m)``; ``ub`` =
+    ``sqrt(d_max)`` where fewer than ``m`` were found) is nearer than every row that the answers of
+    its variant rows left out (``reach`` ``(nq,)``, owners ``qowner``), so it holds its ``m`` nearest."""
+    horizon = np.full(logw.shape[0], np.inf)
+    np.minimum.at(horizon, qowner, reach)
+    with np.errstate(invalid="ignore"):
+        mth = np.where(np.isfinite(logw[:, -1]), np.sqrt(np.maximum(-2.0 * logw[:, -1], 0.0)), np.inf)
+    return np.asarray(np.minimum(mth, ub) < horizon)
+
+
 def block_size(param: str) -> int:
     """Vector length of one transform: 6 (``euler``) or 7 (``quat``, ``vmf``)."""
     if param == "euler":
@@ -597,11 +608,7 @@ class FactorDensity:
             moved = np.sqrt(np.sum((coords - ent.coords) ** 2, axis=1))
             i1, w1, clear = remembered_merge(k, qowner, coords, ent.points, ent.rows, ent.dist, moved, self.tree_.n,
                                              self.owner_, m, n_samples, float(self.d_max_), MEMORY_MARGIN)
-            horizon = np.full(k, np.inf)
-            np.minimum.at(horizon, qowner, ent.reach - moved)
-            with np.errstate(invalid="ignore"):
-                mth = np.where(np.isfinite(w1[:, -1]), np.sqrt(np.maximum(-2.0 * w1[:, -1], 0.0)), np.inf)
-            ok = clear & (np.minimum(mth, ub) < horizon)
+            ok = clear & _within_reach(w1, qowner, ent.reach - moved, ub)
             idx[ok], logw[ok] = i1[ok], w1[ok]
             miss = ~ok
             memory.reused += int(ok.sum())
@@ -628,11 +635,7 @@ class FactorDensity:
         i2, w2, clear2 = remembered_merge(n_miss, sub_owner, csel, points, sidx, dist, np.zeros(csel.shape[0]),
                                           self.tree_.n, self.owner_, m, n_samples, float(self.d_max_), MEMORY_MARGIN)
         # the screened rows hold a query's m nearest when its m-th is nearer than every row left out
-        horizon2 = np.full(n_miss, np.inf)
-        np.minimum.at(horizon2, sub_owner, reach)
-        with np.errstate(invalid="ignore"):
-            mth2 = np.where(np.isfinite(w2[:, -1]), np.sqrt(np.maximum(-2.0 * w2[:, -1], 0.0)), np.inf)
-        clear2 = clear2 & (np.minimum(mth2, ub) < horizon2)
+        clear2 = clear2 & _within_reach(w2, sub_owner, reach, ub)
         if not np.all(clear2):  # ties, or beyond the screen: the answer the tree gives without memory
             u = np.flatnonzero(~clear2)
             i2[u], w2[u] = self.neighbours(x[np.flatnonzero(miss)[u]], fast=True)
@@ -641,19 +644,10 @@ class FactorDensity:
             assert ent is not None
             ent.coords[sel], ent.rows[sel], ent.points[sel], ent.reach[sel] = csel, sidx, points, reach
             ent.dist[sel] = dist
-        else:
-            rows = np.full((qrows.shape[0], kq), self.tree_.n, dtype=np.int64)
-            rows[sel] = sidx
-            pts = np.zeros((qrows.shape[0], kq, data.shape[1]))
-            pts[sel] = points
-            dists = np.full((qrows.shape[0], kq), np.inf)
-            dists[sel] = dist
-            full_reach = np.full(qrows.shape[0], -np.inf)
-            full_reach[sel] = reach
-            old = memory.entries.get(id(self))
-            memory.entries[id(self)] = _Remembered([f.copy() for f in flips], qowner.copy(), coords.copy(),
-                                                   rows, pts, dists, full_reach, 1 + (old.steps if old else 0),
-                                                   old.reused if old else 0)
+        else:  # every query was asked (``sel`` is all rows): the new answers are the whole entry
+            memory.entries[id(self)] = _Remembered([f.copy() for f in flips], qowner.copy(), csel, sidx, points,
+                                                   dist, reach, 1 + (ent.steps if ent else 0),
+                                                   ent.reused if ent else 0)
         return idx, logw
 
     def _screen_rows(self, coords: FloatArray, kq: int) -> tuple[IntArray, FloatArray, FloatArray]:

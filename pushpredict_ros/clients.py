@@ -124,7 +124,7 @@ def predictions_json(resp: PredictPushes.Response) -> dict[str, Any]:
     }
 
 
-#: attempts of an ExecutePush goal request without an answer, and the wait for each (s)
+#: attempts of an action goal request (ExecutePush, PushToGoal) without an answer, and the wait for each (s)
 GOAL_ATTEMPTS = 3
 GOAL_WAIT_S = 10.0
 
@@ -269,11 +269,16 @@ class SuiteClient:
         response reader, and rclpy's action server then drops the goal without executing it
         (``ActionServer._execute_goal_request``).  A goal whose answer was only late (its server
         stalled) does execute, and both servers refuse a second goal as busy while one runs."""
-        for k in range(GOAL_ATTEMPTS):
+        return self._attempts(lambda: client.send_goal_async(goal, **kwargs), GOAL_WAIT_S, what, GOAL_ATTEMPTS)
+
+    def _attempts(self, make_future: Any, wait: float, what: str, attempts: int) -> Any:
+        """``make_future`` sent from the executor's thread and waited for ``wait`` s, up to ``attempts``
+        times while there is no answer; the last attempt's CallError is raised."""
+        for k in range(attempts):
             try:
-                return self._in_executor(lambda: client.send_goal_async(goal, **kwargs), GOAL_WAIT_S, what)
+                return self._in_executor(make_future, wait, what)
             except CallError:
-                if k == GOAL_ATTEMPTS - 1:
+                if k == attempts - 1:
                     raise
         raise CallError(f"{what}: no attempts made")
 
@@ -283,15 +288,7 @@ class SuiteClient:
         request sent before that is lost)."""
         if not client.wait_for_service(timeout_sec=min(timeout, 10.0)):
             raise CallError(f"{what}: service {client.srv_name} not available")
-        for k in range(attempts):
-            try:
-                return self._in_executor(
-                    lambda: client.call_async(request), timeout / attempts, what
-                )
-            except CallError:
-                if k == attempts - 1:
-                    raise
-        raise CallError(f"{what}: no attempts made")
+        return self._attempts(lambda: client.call_async(request), timeout / attempts, what, attempts)
 
     def predict(
         self,

@@ -13,16 +13,14 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
-import sys
 
 #: prctl option: the signal a process gets when its parent dies (linux/prctl.h)
 PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent() -> None:
-    """Pool initializer: SIGTERM this worker when its parent process dies (Linux only)."""
-    if not sys.platform.startswith("linux"):
-        return
+    """Pool initializer: SIGTERM this worker when its parent process dies (Linux; where libc has no
+    ``prctl`` it does nothing)."""
     parent = os.getppid()
     try:
         libc = ctypes.CDLL(None, use_errno=True)

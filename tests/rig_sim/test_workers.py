@@ -10,8 +10,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import pytest
-
 PARENT = textwrap.dedent(
     """
     import multiprocessing as mp, os, sys, time
@@ -67,7 +65,6 @@ def _worker_after_parent_killed(tmp_path: Path, initializer: str, wait: float) -
             parent.wait(10)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux only")
 def test_workers_die_with_their_killed_parent(tmp_path: Path) -> None:
     """With the initializer a worker is gone within 10 s of a kill -9 of its parent; without it (the
     control, so the test can tell the two apart) the worker still runs 2 s after."""
