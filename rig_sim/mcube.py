@@ -142,15 +142,14 @@ class MCubeScene:
         # here, not at import: loading the physics predictor starts no engine (and prints no banner)
         with c_stdout_silenced():
             import pybullet
-            from pybullet_utils.bullet_client import BulletClient
+        from rig_sim.bullet import direct_client
 
         self._error: Any = pybullet.error
         ph = physics if physics is not None else MCUBE_PHYSICS
         self.dt = ph.time_step
         self.shape = shape
         self.params = params
-        with c_stdout_silenced():
-            self.client: Any = BulletClient(connection_mode=pybullet.DIRECT)
+        self.client: Any = direct_client()
         c = self.client
         c.setGravity(0.0, 0.0, -ph.gravity)
         c.setPhysicsEngineParameter(

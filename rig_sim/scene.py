@@ -25,11 +25,11 @@ from rig_sim.quiet import c_stdout_silenced
 
 with c_stdout_silenced():
     import pybullet
-    from pybullet_utils.bullet_client import BulletClient
 
 from pushpredict_core.errors import PushPredictError, ValidationError
 from pushpredict_core.shapes import Shape
 from rig_sim.arm import Arm
+from rig_sim.bullet import direct_client
 from rig_sim.objects import ObjectBody
 from rig_sim.protocol import Push, finger_target, record_times
 from rig_sim.world import ObjectPhysics, WorldConfig, load_world
@@ -92,8 +92,7 @@ class Rig:
         self.world = world if world is not None else load_world()
         self.mode = mode
         self.shape = shape
-        with c_stdout_silenced():
-            self.client: Any = BulletClient(connection_mode=pybullet.DIRECT)
+        self.client: Any = direct_client()
         c = self.client
         ph = self.world.physics
         self.dt = ph.time_step
