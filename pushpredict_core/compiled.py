@@ -441,6 +441,51 @@ def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: f
 
 
 @_jit
+def scan_sorted(x: FloatArray, rows: IntArray, points: FloatArray, scale: FloatArray, plain: IntArray,
+                angle: NDArray[np.bool_], quat_starts: IntArray) -> tuple[IntArray, FloatArray]:
+    """The kernel distances of a scan's candidate rows, sorted: query ``i`` (``x`` ``(K, D)``) against
+    the samples ``rows[i]`` ``(K, k)`` whose inputs are ``points[i]`` ``(K, k, D)``; returns the rows
+    and their squared distances ``(K, k)`` ordered by distance and then sample index.
+
+    The distance is :meth:`pushpredict_core.kde.KernelSpace.exact_distance`'s: the ``plain`` columns
+    in order (differences scaled by ``scale``; circular where ``angle``), then per quaternion block
+    (columns ``quat_starts[b]`` to ``+4``) the smaller of ``|a - b|^2`` and ``|a + b|^2``, each term
+    added left to right, so a pair's value does not depend on which other rows are asked with it."""
+    n, k = rows.shape
+    out_rows = np.empty((n, k), dtype=np.int64)
+    out_d = np.empty((n, k))
+    d = np.empty(k)
+    two_pi = 2.0 * math.pi
+    for i in range(n):
+        for j in range(k):
+            acc = 0.0
+            for t in range(plain.shape[0]):
+                c = plain[t]
+                e = x[i, c] - points[i, j, c]
+                if angle[t]:
+                    e = (e + math.pi) - two_pi * math.floor((e + math.pi) / two_pi) - math.pi
+                e *= scale[c]
+                acc += e * e
+            for b in range(quat_starts.shape[0]):
+                c0 = quat_starts[b]
+                dm = 0.0
+                dp = 0.0
+                for c in range(c0, c0 + 4):
+                    em = (x[i, c] - points[i, j, c]) * scale[c]
+                    ep = (x[i, c] + points[i, j, c]) * scale[c]
+                    dm += em * em
+                    dp += ep * ep
+                acc += min(dm, dp)
+            d[j] = acc
+        by_row = np.argsort(rows[i])
+        order = by_row[np.argsort(d[by_row], kind="mergesort")]
+        for j in range(k):
+            out_rows[i, j] = rows[i, order[j]]
+            out_d[i, j] = d[order[j]]
+    return out_rows, out_d
+
+
+@_jit
 def _by_owner(qowner: IntArray, k: int) -> tuple[IntArray, IntArray]:
     """Variant rows grouped by query: ``order`` ``(nq,)`` and ``starts`` ``(k + 1,)`` (query ``i``'s rows
     are ``order[starts[i]:starts[i + 1]]``, in their original order)."""

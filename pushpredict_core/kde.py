@@ -40,8 +40,10 @@ from ``w = 1``, e.g. a rolling cylinder in KDE-GAE: up to 2^6 copies) the factor
 scans instead, which is exact too and there the faster (measured: 67 ms against
 30 s per query on 20 cylinder pushes; 144 against 225 ms at 5.7 copies on 400 box
 pushes; the tree wins below about 3).  ``index="scan"``
-computes every distance and partially sorts them with ``np.argpartition``
-instead.  Samples further than ``max_distance`` bandwidths RMS per input
+ranks every sample by a matrix-product expansion of the distance, partially
+sorted with ``np.argpartition``, and gives the nearest exact distances (in
+every engine; compiled, :func:`pushpredict_core.compiled.scan_sorted`), ordered
+by distance and then sample index (:meth:`FactorDensity._scan`).  Samples further than ``max_distance`` bandwidths RMS per input
 dimension (``d > max_distance^2 D``) count as irrelevant.
 """
 
@@ -84,6 +86,11 @@ MEMORY_TRIAL_STEPS = 10
 #: relative margin on a remembered search's reach (the projected tree orders rows by a distance
 #: that equals the full one only to rounding)
 MEMORY_MARGIN = 1e-9
+#: bound on the relative rounding error of a scan's ranking by the expansion ``|u|^2 + |v|^2 - 2 u.v``
+#: (a few ulps of ``|u|^2 + |v|^2``; this is millions of them)
+SCAN_ROUNDING = 1e-9
+#: the scan without a memory ranks this many rows beyond ``m`` before it computes exact distances
+SCAN_SPARE = 16
 
 
 @dataclass
@@ -102,6 +109,18 @@ class _Remembered:
 
 
 @dataclass
+class _ScanRemembered:
+    """One scanned factor's last answers in a rollout: per query ``(K, .)``."""
+
+    x: FloatArray  # (K, D) the queries when the rows were scanned
+    rows: IntArray  # (K, kq) the samples kept (the kq nearest)
+    points: FloatArray  # (K, kq, D) their inputs
+    reach: FloatArray  # (K,) every sample not in ``rows`` is at least this far (kernel distance, not squared)
+    steps: int = 0
+    reused: int = 0
+
+
+@dataclass
 class NeighbourMemory:
     """Neighbour searches remembered over the steps of one rollout (an addition beyond the paper).
 
@@ -114,11 +133,12 @@ class NeighbourMemory:
     ordered by distance and then sample index).  Otherwise the tree is asked again.  Used by the
     ``fast`` engine of the kernel predictors, for factors searched with the plain k-d tree or a
     projected one of at least :data:`MEMORY_MIN_DIMS` dimensions (a lower-dimensional projected
-    tree answers fast enough), and only while it pays (:data:`MEMORY_TRIAL_STEPS`);
-    ``asked`` and ``reused`` count the query rows.
+    tree answers fast enough), and for scanned factors (:meth:`FactorDensity._scan_remembered`:
+    the same proof in the kernel distance itself, which is a metric), and only while it pays
+    (:data:`MEMORY_TRIAL_STEPS`); ``asked`` and ``reused`` count the query rows.
     """
 
-    entries: dict[int, _Remembered] = field(default_factory=dict)
+    entries: dict[int, _Remembered | _ScanRemembered] = field(default_factory=dict)
     asked: int = 0
     reused: int = 0
 
@@ -255,6 +275,38 @@ class KernelSpace:
             dp = np.sum(((a[..., sl] + b[..., sl]) * s[sl]) ** 2, axis=-1)
             d = d + np.minimum(dm, dp)
         return d
+
+    def exact_distance(self, a: FloatArray, b: FloatArray) -> FloatArray:
+        """:meth:`distance` ``(...)`` with every column's term added one at a time, in column order
+        (positions and angles, then each quaternion block's smaller sign), so that a pair's value
+        has the same bits whatever the shapes it is computed in (a scan and a remembered scan
+        weigh a sample identically).  Broadcasts ``(..., D)``.
+
+        It is a metric's square: per block the smaller of ``|a - b|`` and ``|a + b|`` (the
+        distance between sign classes), circular angle differences, summed in squares."""
+        s = self.scale
+        acc: FloatArray | None = None
+
+        def add(term: FloatArray) -> None:
+            nonlocal acc
+            acc = term if acc is None else acc + term
+
+        for c, kind in enumerate(self.kinds):
+            if kind == "quat":
+                continue
+            e = (circular_difference(a[..., c], b[..., c]) if kind == "angle" else a[..., c] - b[..., c]) * s[c]
+            add(e * e)
+        for sl in self.quat_blocks():
+            dm: FloatArray | None = None
+            dp: FloatArray | None = None
+            for c in range(sl.start, sl.stop):
+                em, ep = (a[..., c] - b[..., c]) * s[c], (a[..., c] + b[..., c]) * s[c]
+                dm = em * em if dm is None else dm + em * em
+                dp = ep * ep if dp is None else dp + ep * ep
+            assert dm is not None and dp is not None
+            add(np.minimum(dm, dp))
+        assert acc is not None
+        return acc
 
     def pairwise(self, a: FloatArray, b: FloatArray) -> FloatArray:
         """All distances between rows: ``a`` ``(..., n, D)``, ``b`` ``(..., m, D)`` -> ``(..., n, m)``.
@@ -541,19 +593,12 @@ class FactorDensity:
         x = np.atleast_2d(x)
         m = int(min(self.m_max, self.X_.shape[0]))
         if self.search_ == "scan":
-            # chunks of queries bound the (chunk, M, angles) temporaries of Euler distances
-            step = max(1, int(2e6 // max(self.X_.shape[0], 1)))
-            if self.scan_prep_ is None:
-                self.scan_prep_ = self.x_space_.prepare(self.X_)
-            d = np.vstack([self.x_space_.pairwise_prepared(x[i:i + step], self.scan_prep_)
-                           for i in range(0, x.shape[0], step)])
-            if m < d.shape[1]:
-                idx = np.argpartition(d, m - 1, axis=1)[:, :m]
-            else:
-                idx = np.broadcast_to(np.arange(d.shape[1]), d.shape).copy()
-            dd = np.take_along_axis(d, idx, axis=1)
-            logw = np.where(dd <= self.d_max_, -0.5 * dd, -np.inf)
-            return idx.astype(np.int64), logw
+            if memory is not None and fast and eps == 0.0:
+                ent = memory.entries.get(id(self))
+                if (ent is None or ent.steps < MEMORY_TRIAL_STEPS
+                        or 2 * ent.reused >= ent.steps * x.shape[0]):
+                    return self._scan_remembered(x, m, memory)
+            return self._scan(x, m, min(self.X_.shape[0], m + SCAN_SPARE))[:2]
         flips = _query_flips(x, self.x_space_, self.quat_bounds_)
         qrows, qowner = _variants(x, self.x_space_, flip=flips)
         n_aug = self.tree_.n
@@ -578,6 +623,111 @@ class FactorDensity:
             idx[redo], logw[redo] = i2, w2
         return idx, logw
 
+    def _scan(self, x: FloatArray, m: int, kq: int) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
+        """The exact scan: the ``m`` nearest samples of each query ``x`` ``(K, D)``, ordered by distance
+        (:meth:`KernelSpace.exact_distance`) and then sample index; index 0 and log weight ``-inf``
+        where missing (farther than ``d_max``).  Also returns the ``kq`` rows ranked nearest
+        ``(K, kq)`` and each query's reach ``(K,)``: every sample not among them is at least that
+        far (kernel distance, not squared; ``inf`` when ``kq`` is every sample).
+
+        Every sample is ranked by the expansion of :meth:`KernelSpace.pairwise_prepared` (one
+        matrix product per block), whose rounding error is bounded by ``SCAN_ROUNDING`` times the
+        squared norms; the ``kq`` ranked nearest get exact distances.  Where the ``m``-th of them
+        is not provably nearer than every sample left out (ties across the cut), the query is
+        answered from exact distances to every sample."""
+        n_samples = self.X_.shape[0]
+        if self.scan_prep_ is None:
+            self.scan_prep_ = self.x_space_.prepare(self.X_)
+            lin = [i for i, k in enumerate(self.x_space_.kinds) if k != "angle"]
+            sx = self.X_[:, lin] * self.x_space_.scale[lin]
+            self.scan_prep_["norm_max"] = float(np.max(np.einsum("ij,ij->i", sx, sx)))
+            self.scan_prep_["lin"] = lin
+        prep = self.scan_prep_
+        if kq < n_samples:
+            # chunks of queries bound the (chunk, M, angles) temporaries of Euler distances
+            step = max(1, int(2e6 // max(n_samples, 1)))
+            ranked = np.vstack([self.x_space_.pairwise_prepared(x[i:i + step], prep)
+                                for i in range(0, x.shape[0], step)])
+            part = np.argpartition(ranked, kq, axis=1)
+            rows = part[:, :kq]
+            left = np.take_along_axis(ranked, part[:, kq:kq + 1], axis=1)[:, 0]
+            sq = x[:, prep["lin"]] * self.x_space_.scale[prep["lin"]]
+            bound = SCAN_ROUNDING * (np.einsum("ij,ij->i", sq, sq) + prep["norm_max"]) + 1e-12
+            reach = np.sqrt(np.maximum(left - bound, 0.0))
+        else:
+            rows = np.broadcast_to(np.arange(n_samples), (x.shape[0], n_samples)).copy()
+            reach = np.full(x.shape[0], np.inf)
+        rows, dist = self._scan_sorted(x, rows, self.X_[rows])
+        idx, logw, clear = self._scan_answer(rows, dist, m, reach)
+        for i in np.flatnonzero(~clear):  # ties across the cut: every sample, exactly
+            every = np.arange(n_samples)[None, :]
+            r, d = self._scan_sorted(x[i:i + 1], every, self.X_[None, :, :])
+            idx[i], logw[i], _ = self._scan_answer(r, d, m, np.full(1, np.inf))
+        return idx, logw, rows, reach
+
+    def _scan_sorted(self, x: FloatArray, rows: IntArray, points: FloatArray) -> tuple[IntArray, FloatArray]:
+        """Rows ``(K, k)`` with inputs ``points`` ``(K, k, D)`` ordered by their exact squared distance to
+        the queries ``x`` ``(K, D)`` (:meth:`KernelSpace.exact_distance`, compiled:
+        :func:`pushpredict_core.compiled.scan_sorted`) and then by sample index; returns rows and
+        distances ``(K, k)``."""
+        from pushpredict_core.compiled import scan_sorted  # numba, loaded on first use
+
+        kinds = self.x_space_.kinds
+        plain = np.array([c for c, kd in enumerate(kinds) if kd != "quat"], dtype=np.int64)
+        angle = np.array([kinds[c] == "angle" for c in plain], dtype=np.bool_)
+        starts = np.array([sl.start for sl in self.x_space_.quat_blocks()], dtype=np.int64)
+        got: tuple[IntArray, FloatArray] = scan_sorted(
+            np.ascontiguousarray(x), np.ascontiguousarray(rows), np.ascontiguousarray(points),
+            self.x_space_.scale, plain, angle, starts)
+        return got
+
+    def _scan_answer(
+        self, rows: IntArray, dist: FloatArray, m: int, reach: FloatArray
+    ) -> tuple[IntArray, FloatArray, NDArray[np.bool_]]:
+        """The first ``m`` of sorted rows and squared distances ``(K, k)`` as ``(K, m)`` indices and log
+        weights (0 and ``-inf`` beyond ``d_max``), and whether that answer is provably every query's
+        own: its ``m``-th distance (or ``sqrt(d_max)``, if nearer) nearer than ``reach`` ``(K,)``."""
+        d = dist[:, :m]
+        near = d <= self.d_max_
+        idx = np.where(near, rows[:, :m], 0).astype(np.int64)
+        logw = np.where(near, -0.5 * d, -np.inf)
+        mth = np.minimum(np.sqrt(d[:, -1]), np.sqrt(self.d_max_))
+        return idx, logw, np.asarray(mth * (1.0 + MEMORY_MARGIN) < reach)
+
+    def _scan_remembered(self, x: FloatArray, m: int, memory: NeighbourMemory) -> tuple[IntArray, FloatArray]:
+        """:meth:`_scan` with a :class:`NeighbourMemory`: a query is answered from the ``MEMORY_ROWS * m``
+        samples it kept when the triangle inequality proves they hold its ``m`` nearest (every other
+        sample is at least ``reach - |x - x_0|`` away, ``x_0`` where they were scanned); the answer is
+        then the scan's own, bit for bit (the same samples, distances and order).  The others are
+        scanned again and their new rows kept."""
+        k = x.shape[0]
+        ent = memory.entries.get(id(self))
+        idx = np.zeros((k, m), dtype=np.int64)
+        logw = np.full((k, m), -np.inf)
+        miss = np.ones(k, dtype=bool)
+        if isinstance(ent, _ScanRemembered) and ent.x.shape == x.shape:
+            ent.steps += 1
+            moved = np.sqrt(self.x_space_.exact_distance(x, ent.x))
+            rows, dist = self._scan_sorted(x, ent.rows, ent.points)
+            i1, w1, ok = self._scan_answer(rows, dist, m, ent.reach - moved * (1.0 + MEMORY_MARGIN))
+            idx[ok], logw[ok] = i1[ok], w1[ok]
+            miss = ~ok
+            memory.reused += int(ok.sum())
+            ent.reused += int(ok.sum())
+        else:
+            ent = None
+        if not np.any(miss):
+            return idx, logw
+        memory.asked += int(miss.sum())
+        kq = int(min(self.X_.shape[0], MEMORY_ROWS * m))
+        i2, w2, rows2, reach2 = self._scan(x[miss], m, kq)
+        idx[miss], logw[miss] = i2, w2
+        if ent is not None:
+            ent.x[miss], ent.rows[miss], ent.points[miss], ent.reach[miss] = x[miss], rows2, self.X_[rows2], reach2
+        else:
+            memory.entries[id(self)] = _ScanRemembered(x.copy(), rows2, self.X_[rows2], reach2, 1, 0)
+        return idx, logw
+
     def _remembered(
         self, x: FloatArray, flips: list[NDArray[np.bool_]], qrows: FloatArray, qowner: IntArray, m: int,
         k_full: int, memory: NeighbourMemory,
@@ -599,7 +749,8 @@ class FactorDensity:
         idx = np.zeros((k, m), dtype=np.int64)
         logw = np.full((k, m), -np.inf)
         miss = np.ones(k, dtype=bool)
-        ent = memory.entries.get(id(self))
+        got = memory.entries.get(id(self))
+        ent = got if isinstance(got, _Remembered) else None
         same = (ent is not None and ent.qowner.shape == qowner.shape and bool(np.array_equal(ent.qowner, qowner))
                 and all(np.array_equal(a, b) for a, b in zip(ent.flips, flips, strict=True)))
         if same:

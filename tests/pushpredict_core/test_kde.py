@@ -367,3 +367,64 @@ def test_remembered_neighbours_are_the_trees(case: str) -> None:
         assert mem.reused > 2 * mem.asked  # the memory answered most of them
     else:  # ties are left to the tree, and after its trial steps the memory stands aside
         assert (mem.reused, mem.asked) == (0, 6 * MEMORY_TRIAL_STEPS)
+
+
+@pytest.mark.parametrize("param", PARAMS)
+@pytest.mark.parametrize("ties", [False, True])
+def test_remembered_scans_are_the_scans(param: str, ties: bool) -> None:
+    """Scanned factors (as the rolling cylinder's global factor): over a drifting sequence of queries,
+    the answers from a NeighbourMemory are the scan's without memory, bit for bit, and brute force's;
+    most come from memory.  ``ties``: every sample entered twice (equal distances), which the scan
+    orders by sample index, so the memory answers them too."""
+    from pushpredict_core.kde import remembered_neighbours
+
+    rng = np.random.default_rng(9)
+    X, Y = _data(param, 1200, 2, 3)
+    if ties:
+        X, Y = np.vstack([X, X]), np.vstack([Y, Y])
+    f = FactorDensity(param=param, n_x=2, H=0.6, m_max=20, index="scan", max_distance=50.0).fit(X, Y)
+    assert f.search_ == "scan"
+    queries = _walk(f, X[:6].copy(), 40, 0.02, rng)
+    bw = f.x_space_.bandwidth
+    with remembered_neighbours() as mem:
+        for t, q in enumerate(queries):
+            got_i, got_w = f.neighbours(q, fast=True, memory=mem)
+            ref_i, ref_w = f.neighbours(q, fast=True)
+            np.testing.assert_array_equal(got_i, ref_i)
+            np.testing.assert_array_equal(got_w, ref_w)
+            if t % 10 == 0:
+                for k in range(q.shape[0]):
+                    d = np.array([_brute_distance(q[k], X[j], bw, param) for j in range(X.shape[0])])
+                    best = np.lexsort((np.arange(d.shape[0]), np.round(d, 9)))[:20]
+                    np.testing.assert_allclose(-2.0 * got_w[k], d[best], rtol=1e-9, atol=1e-9)
+                    # ordered by distance, then sample index (duplicates: the first copy first)
+                    assert np.all(np.diff(-2.0 * got_w[k]) >= 0)
+                    if ties:
+                        np.testing.assert_array_equal(np.sort(got_i[k] % 1200), np.sort(best % 1200))
+                    else:
+                        np.testing.assert_array_equal(got_i[k], best)
+    assert mem.reused + mem.asked == 6 * 40
+    assert mem.reused > 2 * mem.asked  # the memory answered most of them
+
+
+def test_exact_distance_is_the_kernel_distance_and_the_compiled_one() -> None:
+    """KernelSpace.exact_distance (column by column) and compiled.scan_sorted against brute force."""
+    from pushpredict_core.compiled import scan_sorted
+
+    for param in PARAMS:
+        X, Y = _data(param, 300, 3, 12)
+        f = FactorDensity(param=param, n_x=3, H=0.7, m_max=10, index="scan").fit(X, Y)
+        Q, _ = _data(param, 4, 3, 13)
+        sp = f.x_space_
+        d = sp.exact_distance(Q[:, None, :], X[None, :, :])
+        ref = np.array([[_brute_distance(q, x, sp.bandwidth, param) for x in X] for q in Q])
+        np.testing.assert_allclose(d, ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(d, sp.distance(Q[:, None, :], X[None, :, :]), rtol=1e-12, atol=1e-12)
+        rows = np.tile(np.arange(300)[::-1], (4, 1))
+        kinds = sp.kinds
+        plain = np.array([c for c, k in enumerate(kinds) if k != "quat"])
+        got_r, got_d = scan_sorted(Q, rows, X[rows], sp.scale, plain, np.array([kinds[c] == "angle" for c in plain]),
+                                   np.array([sl.start for sl in sp.quat_blocks()], dtype=np.int64))
+        for k in range(4):
+            np.testing.assert_array_equal(got_r[k], np.argsort(ref[k], kind="stable"))
+            np.testing.assert_allclose(got_d[k], np.sort(ref[k]), rtol=1e-12, atol=1e-12)
