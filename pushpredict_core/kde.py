@@ -44,7 +44,8 @@ ranks every sample by a matrix-product expansion of the distance, partially
 sorted with ``np.argpartition``, and gives the nearest exact distances (in
 every engine; compiled, :func:`pushpredict_core.compiled.scan_sorted`), ordered
 by distance and then sample index (:meth:`FactorDensity._scan`).  Samples
-further than ``max_distance`` bandwidths RMS per input dimension (``d > max_distance^2 D``) count as irrelevant.
+further than ``max_distance`` bandwidths RMS per input dimension
+(``d > max_distance^2 D``) count as irrelevant.
 """
 
 from __future__ import annotations
