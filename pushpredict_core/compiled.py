@@ -441,6 +441,32 @@ def row_distances(coords: FloatArray, data: FloatArray, sidx: IntArray, d_max: f
 
 
 @_jit
+def _pair_distance(x: FloatArray, p: FloatArray, scale: FloatArray, plain: IntArray, angle: NDArray[np.bool_],
+                   quat_starts: IntArray) -> float:
+    """One pair's squared kernel distance, as :func:`scan_sorted` sums it."""
+    two_pi = 2.0 * math.pi
+    acc = 0.0
+    for t in range(plain.shape[0]):
+        c = plain[t]
+        e = x[c] - p[c]
+        if angle[t]:
+            e = (e + math.pi) - two_pi * math.floor((e + math.pi) / two_pi) - math.pi
+        e *= scale[c]
+        acc += e * e
+    for b in range(quat_starts.shape[0]):
+        c0 = quat_starts[b]
+        dm = 0.0
+        dp = 0.0
+        for c in range(c0, c0 + 4):
+            em = (x[c] - p[c]) * scale[c]
+            ep = (x[c] + p[c]) * scale[c]
+            dm += em * em
+            dp += ep * ep
+        acc += min(dm, dp)
+    return acc
+
+
+@_jit
 def scan_sorted(x: FloatArray, rows: IntArray, points: FloatArray, scale: FloatArray, plain: IntArray,
                 angle: NDArray[np.bool_], quat_starts: IntArray) -> tuple[IntArray, FloatArray]:
     """The kernel distances of a scan's candidate rows, sorted: query ``i`` (``x`` ``(K, D)``) against
@@ -455,34 +481,53 @@ def scan_sorted(x: FloatArray, rows: IntArray, points: FloatArray, scale: FloatA
     out_rows = np.empty((n, k), dtype=np.int64)
     out_d = np.empty((n, k))
     d = np.empty(k)
-    two_pi = 2.0 * math.pi
     for i in range(n):
         for j in range(k):
-            acc = 0.0
-            for t in range(plain.shape[0]):
-                c = plain[t]
-                e = x[i, c] - points[i, j, c]
-                if angle[t]:
-                    e = (e + math.pi) - two_pi * math.floor((e + math.pi) / two_pi) - math.pi
-                e *= scale[c]
-                acc += e * e
-            for b in range(quat_starts.shape[0]):
-                c0 = quat_starts[b]
-                dm = 0.0
-                dp = 0.0
-                for c in range(c0, c0 + 4):
-                    em = (x[i, c] - points[i, j, c]) * scale[c]
-                    ep = (x[i, c] + points[i, j, c]) * scale[c]
-                    dm += em * em
-                    dp += ep * ep
-                acc += min(dm, dp)
-            d[j] = acc
+            d[j] = _pair_distance(x[i], points[i, j], scale, plain, angle, quat_starts)
         by_row = np.argsort(rows[i])
         order = by_row[np.argsort(d[by_row], kind="mergesort")]
         for j in range(k):
             out_rows[i, j] = rows[i, order[j]]
             out_d[i, j] = d[order[j]]
     return out_rows, out_d
+
+
+@_jit
+def remembered_scan(x: FloatArray, rows: IntArray, points: FloatArray, old: FloatArray, moved: FloatArray, m: int,
+                    scale: FloatArray, plain: IntArray, angle: NDArray[np.bool_], quat_starts: IntArray,
+                    margin: float) -> tuple[IntArray, FloatArray, int]:
+    """The ``m`` nearest of a scan's remembered rows, as :func:`scan_sorted`'s first ``m`` columns:
+    rows ``rows[i]`` ``(K, k)`` (inputs ``points`` ``(K, k, D)``) in ascending order of their distance
+    ``old`` ``(K, k)`` (not squared) to where they were scanned, ``moved`` ``(K,)`` from there to ``x[i]``.
+    A row whose ``old - moved`` exceeds the current ``m``-th is at least that far from ``x[i]``
+    (triangle inequality), and so is every row after it: the scan stops there.  Returns rows and
+    squared distances ``(K, m)`` ordered by distance and then sample index, and the pairs measured."""
+    n, k = rows.shape
+    out_rows = np.empty((n, m), dtype=np.int64)
+    out_d = np.empty((n, m))
+    measured = 0
+    for i in range(n):
+        cnt = 0
+        for j in range(k):
+            if cnt == m and old[i, j] - moved[i] * (1.0 + margin) > math.sqrt(out_d[i, m - 1]) * (1.0 + margin):
+                break
+            d = _pair_distance(x[i], points[i, j], scale, plain, angle, quat_starts)
+            measured += 1
+            r = rows[i, j]
+            if cnt == m and (d > out_d[i, m - 1] or (d == out_d[i, m - 1] and r > out_rows[i, m - 1])):
+                continue
+            # insert (d, r) into the sorted first cnt entries (the last falls off when full)
+            pos = cnt if cnt < m else m - 1
+            while pos > 0 and (out_d[i, pos - 1] > d or (out_d[i, pos - 1] == d and out_rows[i, pos - 1] > r)):
+                if pos < m:
+                    out_d[i, pos] = out_d[i, pos - 1]
+                    out_rows[i, pos] = out_rows[i, pos - 1]
+                pos -= 1
+            out_d[i, pos] = d
+            out_rows[i, pos] = r
+            if cnt < m:
+                cnt += 1
+    return out_rows, out_d, measured
 
 
 @_jit

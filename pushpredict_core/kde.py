@@ -92,6 +92,9 @@ MEMORY_MARGIN = 1e-9
 SCAN_ROUNDING = 1e-9
 #: the scan without a memory ranks this many rows beyond ``m`` before it computes exact distances
 SCAN_SPARE = 16
+#: a scanned factor's memory keeps this many times ``m_max`` samples (a remembered query measures
+#: only those its triangle inequality cannot rule out, so more rows cost little)
+SCAN_MEMORY_ROWS = 16
 
 
 @dataclass
@@ -114,8 +117,9 @@ class _ScanRemembered:
     """One scanned factor's last answers in a rollout: per query ``(K, .)``."""
 
     x: FloatArray  # (K, D) the queries when the rows were scanned
-    rows: IntArray  # (K, kq) the samples kept (the kq nearest)
+    rows: IntArray  # (K, kq) the samples kept (the kq nearest), nearest first
     points: FloatArray  # (K, kq, D) their inputs
+    old: FloatArray  # (K, kq) their distances to ``x`` (kernel distance, not squared), ascending
     reach: FloatArray  # (K,) every sample not in ``rows`` is at least this far (kernel distance, not squared)
     steps: int = 0
     reused: int = 0
@@ -318,9 +322,11 @@ class KernelSpace:
         """
         return self.pairwise_prepared(a, self.prepare(b))
 
-    def prepare(self, b: FloatArray) -> dict[str, Any]:
+    def prepare(self, b: FloatArray, *, contiguous: bool = False) -> dict[str, Any]:
         """The parts of :meth:`pairwise` that depend on ``b`` alone (scaled, transposed blocks and
-        their squared norms), so that a fixed ``b`` (a factor's samples) is not rescaled per query."""
+        their squared norms), so that a fixed ``b`` (a factor's samples) is not rescaled per query.
+        ``contiguous`` copies the transposed blocks (about 2x faster matrix products, rounded
+        differently: for rankings whose winners get exact distances, as the scan's)."""
         s = self.scale
         sb = b * s
         kinds = self.kinds
@@ -332,7 +338,8 @@ class KernelSpace:
             v = sb[..., cols]
             # a transposed view, as pairwise() always used: a contiguous copy makes the scan ~2x faster
             # again but rounds the matrix product differently (distances change in the last bits)
-            blocks.append((np.swapaxes(v, -1, -2), np.sum(v * v, axis=-1)[..., None, :]))
+            vt = np.swapaxes(v, -1, -2)
+            blocks.append((np.ascontiguousarray(vt) if contiguous else vt, np.sum(v * v, axis=-1)[..., None, :]))
         return {"cols": col_sets, "ang": ang, "blocks": blocks, "b_ang": b[..., None, :, ang] if ang else None}
 
     def pairwise_prepared(self, a: FloatArray, prep: dict[str, Any]) -> FloatArray:
@@ -515,6 +522,7 @@ class FactorDensity:
         self.d_max_ = float(self.max_distance**2 * X.shape[1])
         self.search_ = self.index
         self.scan_prep_: dict[str, Any] | None = None  # the scan's per-sample constants, made on first use
+        self.scan_kernel_: tuple[FloatArray, IntArray, NDArray[np.bool_], IntArray] | None = None
         self.ptree_: tuple[FloatArray, FloatArray, cKDTree] | None = None  # the projected tree, made on first use
         self.ptree_checked_ = False
         # the memory's scan: the tree rows centred, their squared norms and the largest (first use)
@@ -624,12 +632,15 @@ class FactorDensity:
             idx[redo], logw[redo] = i2, w2
         return idx, logw
 
-    def _scan(self, x: FloatArray, m: int, kq: int) -> tuple[IntArray, FloatArray, IntArray, FloatArray]:
+    def _scan(
+        self, x: FloatArray, m: int, kq: int
+    ) -> tuple[IntArray, FloatArray, IntArray, FloatArray, FloatArray]:
         """The exact scan: the ``m`` nearest samples of each query ``x`` ``(K, D)``, ordered by distance
         (:meth:`KernelSpace.exact_distance`) and then sample index; index 0 and log weight ``-inf``
         where missing (farther than ``d_max``).  Also returns the ``kq`` rows ranked nearest
-        ``(K, kq)`` and each query's reach ``(K,)``: every sample not among them is at least that
-        far (kernel distance, not squared; ``inf`` when ``kq`` is every sample).
+        ``(K, kq)``, sorted as the answer is, their squared distances ``(K, kq)``, and each query's
+        reach ``(K,)``: every sample not among them is at least that far (kernel distance, not
+        squared; ``inf`` when ``kq`` is every sample).
 
         Every sample is ranked by the expansion of :meth:`KernelSpace.pairwise_prepared` (one
         matrix product per block), whose rounding error is bounded by ``SCAN_ROUNDING`` times the
@@ -638,7 +649,7 @@ class FactorDensity:
         answered from exact distances to every sample."""
         n_samples = self.X_.shape[0]
         if self.scan_prep_ is None:
-            self.scan_prep_ = self.x_space_.prepare(self.X_)
+            self.scan_prep_ = self.x_space_.prepare(self.X_, contiguous=True)
             lin = [i for i, k in enumerate(self.x_space_.kinds) if k != "angle"]
             sx = self.X_[:, lin] * self.x_space_.scale[lin]
             self.scan_prep_["norm_max"] = float(np.max(np.einsum("ij,ij->i", sx, sx)))
@@ -664,7 +675,7 @@ class FactorDensity:
             every = np.arange(n_samples)[None, :]
             r, d = self._scan_sorted(x[i:i + 1], every, self.X_[None, :, :])
             idx[i], logw[i], _ = self._scan_answer(r, d, m, np.full(1, np.inf))
-        return idx, logw, rows, reach
+        return idx, logw, rows, dist, reach
 
     def _scan_sorted(self, x: FloatArray, rows: IntArray, points: FloatArray) -> tuple[IntArray, FloatArray]:
         """Rows ``(K, k)`` with inputs ``points`` ``(K, k, D)`` ordered by their exact squared distance to
@@ -673,14 +684,21 @@ class FactorDensity:
         distances ``(K, k)``."""
         from pushpredict_core.compiled import scan_sorted  # numba, loaded on first use
 
-        kinds = self.x_space_.kinds
-        plain = np.array([c for c, kd in enumerate(kinds) if kd != "quat"], dtype=np.int64)
-        angle = np.array([kinds[c] == "angle" for c in plain], dtype=np.bool_)
-        starts = np.array([sl.start for sl in self.x_space_.quat_blocks()], dtype=np.int64)
         got: tuple[IntArray, FloatArray] = scan_sorted(
-            np.ascontiguousarray(x), np.ascontiguousarray(rows), np.ascontiguousarray(points),
-            self.x_space_.scale, plain, angle, starts)
+            np.ascontiguousarray(x), np.ascontiguousarray(rows), np.ascontiguousarray(points), *self._scan_kernel())
         return got
+
+    def _scan_kernel(self) -> tuple[FloatArray, IntArray, NDArray[np.bool_], IntArray]:
+        """The compiled scan's description of the kernel distance: per-column scales ``(D,)``, the
+        columns outside quaternion blocks, which of them are angles, and the quaternion blocks'
+        first columns (made once per fit)."""
+        if self.scan_kernel_ is None:
+            kinds = self.x_space_.kinds
+            plain = np.array([c for c, kd in enumerate(kinds) if kd != "quat"], dtype=np.int64)
+            angle = np.array([kinds[c] == "angle" for c in plain], dtype=np.bool_)
+            starts = np.array([sl.start for sl in self.x_space_.quat_blocks()], dtype=np.int64)
+            self.scan_kernel_ = (self.x_space_.scale, plain, angle, starts)
+        return self.scan_kernel_
 
     def _scan_answer(
         self, rows: IntArray, dist: FloatArray, m: int, reach: FloatArray
@@ -707,9 +725,12 @@ class FactorDensity:
         logw = np.full((k, m), -np.inf)
         miss = np.ones(k, dtype=bool)
         if isinstance(ent, _ScanRemembered) and ent.x.shape == x.shape:
+            from pushpredict_core.compiled import remembered_scan
+
             ent.steps += 1
             moved = np.sqrt(self.x_space_.exact_distance(x, ent.x))
-            rows, dist = self._scan_sorted(x, ent.rows, ent.points)
+            rows, dist, _n = remembered_scan(np.ascontiguousarray(x), ent.rows, ent.points, ent.old, moved, m,
+                                             *self._scan_kernel(), MEMORY_MARGIN)
             i1, w1, ok = self._scan_answer(rows, dist, m, ent.reach - moved * (1.0 + MEMORY_MARGIN))
             idx[ok], logw[ok] = i1[ok], w1[ok]
             miss = ~ok
@@ -720,13 +741,14 @@ class FactorDensity:
         if not np.any(miss):
             return idx, logw
         memory.asked += int(miss.sum())
-        kq = int(min(self.X_.shape[0], MEMORY_ROWS * m))
-        i2, w2, rows2, reach2 = self._scan(x[miss], m, kq)
+        kq = int(min(self.X_.shape[0], SCAN_MEMORY_ROWS * m))
+        i2, w2, rows2, dist2, reach2 = self._scan(x[miss], m, kq)
         idx[miss], logw[miss] = i2, w2
         if ent is not None:
-            ent.x[miss], ent.rows[miss], ent.points[miss], ent.reach[miss] = x[miss], rows2, self.X_[rows2], reach2
+            ent.x[miss], ent.rows[miss], ent.points[miss] = x[miss], rows2, self.X_[rows2]
+            ent.old[miss], ent.reach[miss] = np.sqrt(dist2), reach2
         else:
-            memory.entries[id(self)] = _ScanRemembered(x.copy(), rows2, self.X_[rows2], reach2, 1, 0)
+            memory.entries[id(self)] = _ScanRemembered(x.copy(), rows2, self.X_[rows2], np.sqrt(dist2), reach2, 1, 0)
         return idx, logw
 
     def _remembered(
