@@ -281,3 +281,34 @@ def test_rollouts_with_remembered_neighbours_equal_the_reference(data, monkeypat
     reference = m.rollout(fp, fq, op, oq, rng=3)
     for a, b in zip(reference, with_memory, strict=True):
         np.testing.assert_array_equal(b, a)
+
+
+def test_scanned_rollouts_with_remembered_neighbours_equal_the_reference(data, monkeypatch) -> None:
+    """Factors searched by the exact scan (index="scan", as the lying cylinder's global factor): the
+    fast engine's rollouts, whose scans are remembered across steps, predict what the numpy
+    reference predicts, bit for bit, with most of the scans' queries answered from memory."""
+    from contextlib import contextmanager
+
+    import pushpredict_core.predictors.kdef as kdef_module
+    from pushpredict_core import kde
+
+    train, test = data
+    m = make_predictor("KDEF-GA", **KW, index="scan").fit(train)
+    assert all(f.search_ == "scan" for f in m.factors_)
+    fp, fq, op, oq = _arrays(test)
+    seen: list[kde.NeighbourMemory] = []
+
+    @contextmanager
+    def spy():
+        with kde.remembered_neighbours() as mem:
+            seen.append(mem)
+            yield mem
+
+    monkeypatch.setattr(kdef_module, "remembered_neighbours", spy)
+    m.engine = "fast"
+    with_memory = m.rollout(fp, fq, op, oq, rng=3)
+    assert len(seen) == 1 and seen[0].reused > seen[0].asked
+    m.engine = "numpy"
+    reference = m.rollout(fp, fq, op, oq, rng=3)
+    for a, b in zip(reference, with_memory, strict=True):
+        np.testing.assert_array_equal(b, a)
