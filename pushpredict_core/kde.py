@@ -95,6 +95,8 @@ SCAN_SPARE = 16
 #: a scanned factor's memory keeps this many times ``m_max`` samples (a remembered query measures
 #: only those its triangle inequality cannot rule out, so more rows cost little)
 SCAN_MEMORY_ROWS = 16
+#: ... as far as their inputs fit in this many bytes per factor (at least ``MEMORY_ROWS`` times ``m_max``)
+SCAN_MEMORY_BYTES = 64 * 2**20
 
 
 @dataclass
@@ -283,9 +285,9 @@ class KernelSpace:
 
     def exact_distance(self, a: FloatArray, b: FloatArray) -> FloatArray:
         """:meth:`distance` ``(...)`` with every column's term added one at a time, in column order
-        (positions and angles, then each quaternion block's smaller sign), so that a pair's value
-        has the same bits whatever the shapes it is computed in (a scan and a remembered scan
-        weigh a sample identically).  Broadcasts ``(..., D)``.
+        (positions and angles, then each quaternion block's smaller sign), as the compiled scan
+        (:func:`pushpredict_core.compiled.scan_sorted`) sums it; the reference it is tested against,
+        and how far a remembered scan's query moved.  Broadcasts ``(..., D)``.
 
         It is a metric's square: per block the smaller of ``|a - b|`` and ``|a + b|`` (the
         distance between sign classes), circular angle differences, summed in squares."""
@@ -714,11 +716,12 @@ class FactorDensity:
         return idx, logw, np.asarray(mth * (1.0 + MEMORY_MARGIN) < reach)
 
     def _scan_remembered(self, x: FloatArray, m: int, memory: NeighbourMemory) -> tuple[IntArray, FloatArray]:
-        """:meth:`_scan` with a :class:`NeighbourMemory`: a query is answered from the ``MEMORY_ROWS * m``
-        samples it kept when the triangle inequality proves they hold its ``m`` nearest (every other
-        sample is at least ``reach - |x - x_0|`` away, ``x_0`` where they were scanned); the answer is
-        then the scan's own, bit for bit (the same samples, distances and order).  The others are
-        scanned again and their new rows kept."""
+        """:meth:`_scan` with a :class:`NeighbourMemory`: a query is answered from the samples it kept
+        (``SCAN_MEMORY_ROWS * m``, fewer where ``SCAN_MEMORY_BYTES`` would not hold them) when the
+        triangle inequality proves they hold its ``m`` nearest (every other sample is at least
+        ``reach - |x - x_0|`` away, ``x_0`` where they were scanned); the answer is then the scan's
+        own, bit for bit (the same samples, distances and order).  The others are scanned again and
+        their new rows kept."""
         k = x.shape[0]
         ent = memory.entries.get(id(self))
         idx = np.zeros((k, m), dtype=np.int64)
@@ -741,7 +744,8 @@ class FactorDensity:
         if not np.any(miss):
             return idx, logw
         memory.asked += int(miss.sum())
-        kq = int(min(self.X_.shape[0], SCAN_MEMORY_ROWS * m))
+        per_row = 8 * self.X_.shape[1] * k  # bytes of one kept sample's inputs over the batch
+        kq = int(min(self.X_.shape[0], max(MEMORY_ROWS, min(SCAN_MEMORY_ROWS, SCAN_MEMORY_BYTES // (per_row * m))) * m))
         i2, w2, rows2, dist2, reach2 = self._scan(x[miss], m, kq)
         idx[miss], logw[miss] = i2, w2
         if ent is not None:
