@@ -238,16 +238,31 @@ def test_neighbour_eps_zero_is_the_exact_search_and_survives_a_model_file(data, 
         np.testing.assert_array_equal(a, b)
 
 
+def _memories(monkeypatch) -> list:
+    """The NeighbourMemory of every rollout the kernel predictors make from now on (a list that fills)."""
+    from contextlib import contextmanager
+
+    import pushpredict_core.predictors.kdef as kdef_module
+    from pushpredict_core import kde
+
+    seen: list[kde.NeighbourMemory] = []
+
+    @contextmanager
+    def spy():
+        with kde.remembered_neighbours() as mem:
+            seen.append(mem)
+            yield mem
+
+    monkeypatch.setattr(kdef_module, "remembered_neighbours", spy)
+    return seen
+
+
 def test_rollouts_with_remembered_neighbours_equal_the_reference(data, monkeypatch) -> None:
     """Pushes observed with tracker-like noise (rows span every input dimension, so the global
     factor uses the plain k-d tree, where the fast engine's rollouts remember neighbour searches
     across steps): the same predictions, bit for bit, as the numpy reference, with some of the
     global factor's queries answered from memory."""
-    from contextlib import contextmanager
     from dataclasses import replace
-
-    import pushpredict_core.predictors.kdef as kdef_module
-    from pushpredict_core import kde
 
     rng = np.random.default_rng(4)
     train, test = data
@@ -263,15 +278,7 @@ def test_rollouts_with_remembered_neighbours_equal_the_reference(data, monkeypat
 
     m = make_predictor("KDEF-GA", **KW).fit([noisy(e) for e in train])
     fp, fq, op, oq = _arrays(test)
-    seen: list[kde.NeighbourMemory] = []
-
-    @contextmanager
-    def spy():
-        with kde.remembered_neighbours() as mem:
-            seen.append(mem)
-            yield mem
-
-    monkeypatch.setattr(kdef_module, "remembered_neighbours", spy)
+    seen = _memories(monkeypatch)
     m.engine = "fast"
     with_memory = m.rollout(fp, fq, op, oq, rng=3)
     assert m.factors_[0]._projection() is None
@@ -287,24 +294,11 @@ def test_scanned_rollouts_with_remembered_neighbours_equal_the_reference(data, m
     """Factors searched by the exact scan (index="scan", as the lying cylinder's global factor): the
     fast engine's rollouts, whose scans are remembered across steps, predict what the numpy
     reference predicts, bit for bit, with most of the scans' queries answered from memory."""
-    from contextlib import contextmanager
-
-    import pushpredict_core.predictors.kdef as kdef_module
-    from pushpredict_core import kde
-
     train, test = data
     m = make_predictor("KDEF-GA", **KW, index="scan").fit(train)
     assert all(f.search_ == "scan" for f in m.factors_)
     fp, fq, op, oq = _arrays(test)
-    seen: list[kde.NeighbourMemory] = []
-
-    @contextmanager
-    def spy():
-        with kde.remembered_neighbours() as mem:
-            seen.append(mem)
-            yield mem
-
-    monkeypatch.setattr(kdef_module, "remembered_neighbours", spy)
+    seen = _memories(monkeypatch)
     m.engine = "fast"
     with_memory = m.rollout(fp, fq, op, oq, rng=3)
     assert len(seen) == 1 and seen[0].reused > seen[0].asked

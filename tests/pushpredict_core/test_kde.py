@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -318,6 +319,24 @@ def _walk(f: FactorDensity, start: np.ndarray, steps: int, scale: float, rng: np
     return out
 
 
+def _asked_with_and_without_memory(
+    f: FactorDensity, queries: list[np.ndarray]
+) -> tuple[Any, list[tuple[np.ndarray, np.ndarray]]]:
+    """Each query asked with one NeighbourMemory and without: the same answers, bit for bit.
+    Returns the memory and the answers ``(idx, logw)``."""
+    from pushpredict_core.kde import remembered_neighbours
+
+    answers = []
+    with remembered_neighbours() as mem:
+        for q in queries:
+            got_i, got_w = f.neighbours(q, fast=True, memory=mem)
+            ref_i, ref_w = f.neighbours(q, fast=True)
+            np.testing.assert_array_equal(got_i, ref_i)
+            np.testing.assert_array_equal(got_w, ref_w)
+            answers.append((got_i, got_w))
+    return mem, answers
+
+
 @pytest.mark.parametrize("case", ["copies", "ties", "projected"])
 def test_remembered_neighbours_are_the_trees(case: str) -> None:
     """Over a drifting sequence of queries, the searches answered from a NeighbourMemory give the
@@ -325,7 +344,7 @@ def test_remembered_neighbours_are_the_trees(case: str) -> None:
     force; most are answered from memory.  ``copies``: quaternions far from w = 1 (sign copies in
     the tree and query variants); ``ties``: every sample entered twice (equal distances);
     ``projected``: rows in a 20-dimensional subspace, searched with the projected tree."""
-    from pushpredict_core.kde import MEMORY_MIN_DIMS, MEMORY_TRIAL_STEPS, remembered_neighbours
+    from pushpredict_core.kde import MEMORY_MIN_DIMS, MEMORY_TRIAL_STEPS
 
     rng = np.random.default_rng(5)
     n = 1500
@@ -352,16 +371,11 @@ def test_remembered_neighbours_are_the_trees(case: str) -> None:
         assert f.tree_.n > X.shape[0]
     queries = _walk(f, X[:6].copy(), 40, 0.02, rng)
     bw = f.x_space_.bandwidth
-    with remembered_neighbours() as mem:
-        for t, q in enumerate(queries):
-            got_i, got_w = f.neighbours(q, fast=True, memory=mem)
-            ref_i, ref_w = f.neighbours(q, fast=True)
-            np.testing.assert_array_equal(got_i, ref_i)
-            np.testing.assert_array_equal(got_w, ref_w)
-            if t % 10 == 0:
-                for k in range(q.shape[0]):
-                    d = np.array([_brute_distance(q[k], X[j], bw, "quat") for j in range(X.shape[0])])
-                    np.testing.assert_allclose(np.sort(-2.0 * got_w[k]), np.sort(d)[:20], rtol=1e-9, atol=1e-9)
+    mem, answers = _asked_with_and_without_memory(f, queries)
+    for q, (_got_i, got_w) in zip(queries[::10], answers[::10], strict=True):
+        for k in range(q.shape[0]):
+            d = np.array([_brute_distance(q[k], X[j], bw, "quat") for j in range(X.shape[0])])
+            np.testing.assert_allclose(np.sort(-2.0 * got_w[k]), np.sort(d)[:20], rtol=1e-9, atol=1e-9)
     if case in ("copies", "projected"):
         assert mem.reused + mem.asked == 6 * 40
         assert mem.reused > 2 * mem.asked  # the memory answered most of them
@@ -376,7 +390,6 @@ def test_remembered_scans_are_the_scans(param: str, ties: bool) -> None:
     the answers from a NeighbourMemory are the scan's without memory, bit for bit, and brute force's;
     most come from memory.  ``ties``: every sample entered twice (equal distances), which the scan
     orders by sample index, so the memory answers them too."""
-    from pushpredict_core.kde import remembered_neighbours
 
     rng = np.random.default_rng(9)
     X, Y = _data(param, 1200, 2, 3)
@@ -386,23 +399,18 @@ def test_remembered_scans_are_the_scans(param: str, ties: bool) -> None:
     assert f.search_ == "scan"
     queries = _walk(f, X[:6].copy(), 40, 0.02, rng)
     bw = f.x_space_.bandwidth
-    with remembered_neighbours() as mem:
-        for t, q in enumerate(queries):
-            got_i, got_w = f.neighbours(q, fast=True, memory=mem)
-            ref_i, ref_w = f.neighbours(q, fast=True)
-            np.testing.assert_array_equal(got_i, ref_i)
-            np.testing.assert_array_equal(got_w, ref_w)
-            if t % 10 == 0:
-                for k in range(q.shape[0]):
-                    d = np.array([_brute_distance(q[k], X[j], bw, param) for j in range(X.shape[0])])
-                    best = np.lexsort((np.arange(d.shape[0]), np.round(d, 9)))[:20]
-                    np.testing.assert_allclose(-2.0 * got_w[k], d[best], rtol=1e-9, atol=1e-9)
-                    # ordered by distance, then sample index (duplicates: the first copy first)
-                    assert np.all(np.diff(-2.0 * got_w[k]) >= 0)
-                    if ties:
-                        np.testing.assert_array_equal(np.sort(got_i[k] % 1200), np.sort(best % 1200))
-                    else:
-                        np.testing.assert_array_equal(got_i[k], best)
+    mem, answers = _asked_with_and_without_memory(f, queries)
+    for q, (got_i, got_w) in zip(queries[::10], answers[::10], strict=True):
+        for k in range(q.shape[0]):
+            d = np.array([_brute_distance(q[k], X[j], bw, param) for j in range(X.shape[0])])
+            best = np.lexsort((np.arange(d.shape[0]), np.round(d, 9)))[:20]
+            np.testing.assert_allclose(-2.0 * got_w[k], d[best], rtol=1e-9, atol=1e-9)
+            # ordered by distance, then sample index (duplicates: the first copy first)
+            assert np.all(np.diff(-2.0 * got_w[k]) >= 0)
+            if ties:
+                np.testing.assert_array_equal(np.sort(got_i[k] % 1200), np.sort(best % 1200))
+            else:
+                np.testing.assert_array_equal(got_i[k], best)
     assert mem.reused + mem.asked == 6 * 40
     assert mem.reused > 2 * mem.asked  # the memory answered most of them
 
