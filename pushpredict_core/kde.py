@@ -647,8 +647,8 @@ class FactorDensity:
         Every sample is ranked by the expansion of :meth:`KernelSpace.pairwise_prepared` (one
         matrix product per block), whose rounding error is bounded by ``SCAN_ROUNDING`` times the
         squared norms; the ``kq`` ranked nearest get exact distances.  Where the ``m``-th of them
-        is not provably nearer than every sample left out (ties across the cut), the query is
-        answered from exact distances to every sample."""
+        is not provably nearer than every sample left out (ties across the cut), every sample whose
+        ranking is within the ``m``-th's distance plus that bound gets an exact distance too."""
         n_samples = self.X_.shape[0]
         if self.scan_prep_ is None:
             self.scan_prep_ = self.x_space_.prepare(self.X_, contiguous=True)
@@ -673,9 +673,14 @@ class FactorDensity:
             reach = np.full(x.shape[0], np.inf)
         rows, dist = self._scan_sorted(x, rows, self.X_[rows])
         idx, logw, clear = self._scan_answer(rows, dist, m, reach)
-        for i in np.flatnonzero(~clear):  # ties across the cut: every sample, exactly
-            every = np.arange(n_samples)[None, :]
-            r, d = self._scan_sorted(x[i:i + 1], every, self.X_[None, :, :])
+        for i in np.flatnonzero(~clear):
+            # ties across the cut (clean data: many samples at the same distance): every sample whose
+            # ranking allows an exact distance within the m-th (or d_max) gets one
+            thr = min(float(dist[i, m - 1]), self.d_max_)
+            cand = np.flatnonzero(ranked[i] <= thr + bound[i])
+            if cand.shape[0] < m:  # fewer within d_max: the rest are missing anyway
+                cand = np.concatenate([cand, np.setdiff1d(rows[i], cand)[: m - cand.shape[0]]])
+            r, d = self._scan_sorted(x[i:i + 1], cand[None, :], self.X_[cand][None, :, :])
             idx[i], logw[i], _ = self._scan_answer(r, d, m, np.full(1, np.inf))
         return idx, logw, rows, dist, reach
 

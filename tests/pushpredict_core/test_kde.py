@@ -436,3 +436,32 @@ def test_exact_distance_is_the_kernel_distance_and_the_compiled_one() -> None:
         for k in range(4):
             np.testing.assert_array_equal(got_r[k], np.argsort(ref[k], kind="stable"))
             np.testing.assert_allclose(got_d[k], np.sort(ref[k]), rtol=1e-12, atol=1e-12)
+
+
+def test_scan_ties_across_the_cut_measure_only_the_tied_samples(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Clean data: hundreds of samples at exactly the same input (an object at rest).  The scan's
+    m-th nearest then ties with samples beyond its ranked rows; the answer is still brute force's
+    (the equal samples by index), and only samples near the m-th's distance get exact distances
+    (a scan of every sample per query made the experiments' clean runs many times slower)."""
+    X, Y = _data("quat", 3000, 2, 21)
+    X[1000:1800] = X[1000]
+    f = FactorDensity(param="quat", n_x=2, H=0.6, m_max=20, index="scan", max_distance=50.0).fit(X, Y)
+    measured: list[int] = []
+    real = f._scan_sorted
+
+    def counting(x: np.ndarray, rows: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        measured.append(rows.shape[1])
+        return real(x, rows, points)
+
+    monkeypatch.setattr(f, "_scan_sorted", counting)
+    q = np.vstack([X[1000], X[1000] + 1e-4 * f.x_space_.bandwidth, X[5]])
+    idx, logw = f.neighbours(q)
+    bw = f.x_space_.bandwidth
+    for k in range(q.shape[0]):
+        d = np.array([_brute_distance(q[k], X[j], bw, "quat") for j in range(X.shape[0])])
+        best = np.lexsort((np.arange(d.shape[0]), np.round(d, 9)))[:20]
+        np.testing.assert_array_equal(idx[k], best)
+        np.testing.assert_allclose(-2.0 * logw[k], d[best], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(idx[0], np.arange(1000, 1020))
+    assert len(measured) == 3  # the ranked rows, then the two queries at the tied samples again ...
+    assert measured[0] == 20 + 16 and all(800 <= n < 1000 for n in measured[1:])  # ... not all 3000
