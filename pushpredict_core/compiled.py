@@ -495,24 +495,22 @@ def scan_sorted(x: FloatArray, rows: IntArray, points: FloatArray, scale: FloatA
 @_jit
 def remembered_scan(x: FloatArray, rows: IntArray, points: FloatArray, old: FloatArray, moved: FloatArray, m: int,
                     scale: FloatArray, plain: IntArray, angle: NDArray[np.bool_], quat_starts: IntArray,
-                    margin: float) -> tuple[IntArray, FloatArray, int]:
+                    margin: float) -> tuple[IntArray, FloatArray]:
     """The ``m`` nearest of a scan's remembered rows, as :func:`scan_sorted`'s first ``m`` columns:
     rows ``rows[i]`` ``(K, k)`` (inputs ``points`` ``(K, k, D)``) in ascending order of their distance
     ``old`` ``(K, k)`` (not squared) to where they were scanned, ``moved`` ``(K,)`` from there to ``x[i]``.
     A row whose ``old - moved`` exceeds the current ``m``-th is at least that far from ``x[i]``
     (triangle inequality), and so is every row after it: the scan stops there.  Returns rows and
-    squared distances ``(K, m)`` ordered by distance and then sample index, and the pairs measured."""
+    squared distances ``(K, m)`` ordered by distance and then sample index."""
     n, k = rows.shape
     out_rows = np.empty((n, m), dtype=np.int64)
     out_d = np.empty((n, m))
-    measured = 0
     for i in range(n):
         cnt = 0
         for j in range(k):
             if cnt == m and old[i, j] - moved[i] * (1.0 + margin) > math.sqrt(out_d[i, m - 1]) * (1.0 + margin):
                 break
             d = _pair_distance(x[i], points[i, j], scale, plain, angle, quat_starts)
-            measured += 1
             r = rows[i, j]
             if cnt == m and (d > out_d[i, m - 1] or (d == out_d[i, m - 1] and r > out_rows[i, m - 1])):
                 continue
@@ -527,7 +525,7 @@ def remembered_scan(x: FloatArray, rows: IntArray, points: FloatArray, old: Floa
             out_rows[i, pos] = r
             if cnt < m:
                 cnt += 1
-    return out_rows, out_d, measured
+    return out_rows, out_d
 
 
 @_jit

@@ -604,11 +604,8 @@ class FactorDensity:
         x = np.atleast_2d(x)
         m = int(min(self.m_max, self.X_.shape[0]))
         if self.search_ == "scan":
-            if memory is not None and fast and eps == 0.0:
-                ent = memory.entries.get(id(self))
-                if (ent is None or ent.steps < MEMORY_TRIAL_STEPS
-                        or 2 * ent.reused >= ent.steps * x.shape[0]):
-                    return self._scan_remembered(x, m, memory)
+            if memory is not None and fast and eps == 0.0 and self._memory_pays(memory, x.shape[0]):
+                return self._scan_remembered(x, m, memory)
             return self._scan(x, m, min(self.X_.shape[0], m + SCAN_SPARE))[:2]
         flips = _query_flips(x, self.x_space_, self.quat_bounds_)
         qrows, qowner = _variants(x, self.x_space_, flip=flips)
@@ -618,10 +615,9 @@ class FactorDensity:
         # horizon check below asks again where they were): on the bench's pushes no query was asked again
         k0 = int(min(k_full, m if fast else m * min(self.max_variants_, 2)))
         proj = self._projection() if fast else None
-        if memory is not None and fast and eps == 0.0 and (proj is None or proj[1].shape[1] >= MEMORY_MIN_DIMS):
-            ent = memory.entries.get(id(self))
-            if ent is None or ent.steps < MEMORY_TRIAL_STEPS or 2 * ent.reused >= ent.steps * x.shape[0]:
-                return self._remembered(x, flips, qrows, qowner, m, k_full, memory)
+        if (memory is not None and fast and eps == 0.0 and (proj is None or proj[1].shape[1] >= MEMORY_MIN_DIMS)
+                and self._memory_pays(memory, x.shape[0])):
+            return self._remembered(x, flips, qrows, qowner, m, k_full, memory)
         idx, logw, horizon = self._tree_query(x, qrows, qowner, k0, m, fast, eps)
         # Samples beyond a query's horizon (the smallest k0-th distance of its variants)
         # were not seen; the answer is exact when its m-th distance is within the horizon.
@@ -633,6 +629,12 @@ class FactorDensity:
             i2, w2, _ = self._tree_query(x[redo], qrows[sel], remap[qowner[sel]], k_full, m, fast, eps)
             idx[redo], logw[redo] = i2, w2
         return idx, logw
+
+    def _memory_pays(self, memory: NeighbourMemory, k: int) -> bool:
+        """Whether this factor's ``k`` queries go through ``memory``: during its first
+        ``MEMORY_TRIAL_STEPS`` steps, and after them while it answered at least half of them."""
+        ent = memory.entries.get(id(self))
+        return ent is None or ent.steps < MEMORY_TRIAL_STEPS or 2 * ent.reused >= ent.steps * k
 
     def _scan(
         self, x: FloatArray, m: int, kq: int
@@ -737,8 +739,8 @@ class FactorDensity:
 
             ent.steps += 1
             moved = np.sqrt(self.x_space_.exact_distance(x, ent.x))
-            rows, dist, _n = remembered_scan(np.ascontiguousarray(x), ent.rows, ent.points, ent.old, moved, m,
-                                             *self._scan_kernel(), MEMORY_MARGIN)
+            rows, dist = remembered_scan(np.ascontiguousarray(x), ent.rows, ent.points, ent.old, moved, m,
+                                         *self._scan_kernel(), MEMORY_MARGIN)
             i1, w1, ok = self._scan_answer(rows, dist, m, ent.reach - moved * (1.0 + MEMORY_MARGIN))
             idx[ok], logw[ok] = i1[ok], w1[ok]
             miss = ~ok
