@@ -1,8 +1,10 @@
 """Hybrid predictors: the tuned PyBullet engine plus a learned correction (``HYBRID-KDEF-GA``).
 
-At every step the engine (:class:`~rig_sim.stepper.StepEngine`, the ``physics``
-baseline's scene: nominal geometry and mass, friction and restitution tuned by
-the baseline's own grid search, :class:`~rig_sim.predictor.PhysicsPredictor`)
+At every step the engine (the ``physics`` baseline's scene, stepped:
+:class:`~rig_sim.stepper.StepEngine` for the rig's scene, nominal geometry and mass;
+:class:`~rig_sim.mcube_stepper.MCubeStepEngine` for the MCube scene of the MIT pushes,
+their pusher rod and real masses; friction and restitution tuned by the baseline's own
+grid search, :class:`~rig_sim.predictor.PhysicsPredictor`, which also picks the scene)
 proposes the next object pose from the current state and the planned finger
 motion; the residual kernel model of
 :mod:`pushpredict_core.predictors.hybrid` corrects it.
@@ -46,7 +48,9 @@ from pushpredict_core.predictors.base import register
 from pushpredict_core.predictors.hybrid import ResidualKernel
 from pushpredict_core.shapes import Shape
 from pushpredict_core.transforms import canonical_quat
-from rig_sim.predictor import TUNE_MAX, TUNE_PARAMS, PhysicsPredictor, PhysicsTuning, _replay_world
+from rig_sim.mcube import MCubePhysics, mcube_mass
+from rig_sim.mcube_stepper import MCubeStepEngine, mcube_substeps
+from rig_sim.predictor import SCENE_PARAMS, TUNE_MAX, PhysicsPredictor, PhysicsTuning, _replay_world
 from rig_sim.stepper import StepEngine, substeps
 from rig_sim.world import OBJECT_IDS, ObjectPhysics, load_world
 
@@ -79,10 +83,11 @@ def nominal_physics(object_id: str, shape: Shape, tuned: dict[str, float]) -> Ob
     return ObjectPhysics(mass=mass, **tuned)  # type: ignore[arg-type]  # the four TUNE_PARAMS
 
 
-def check_tuned(name: str, tuned: Any) -> dict[str, float]:
-    """Tuned engine parameters: the four ``TUNE_PARAMS``, finite, >= 0, at most ``TUNE_MAX`` (restitution 1)."""
+def check_tuned(name: str, tuned: Any, scene: str = "rig") -> dict[str, float]:
+    """Tuned engine parameters of ``scene``: its ``SCENE_PARAMS``, finite, >= 0, at most ``TUNE_MAX``
+    (restitution 1)."""
     try:
-        out = {k: float(tuned[k]) for k in TUNE_PARAMS}
+        out = {k: float(tuned[k]) for k in SCENE_PARAMS[scene]}
     except (KeyError, TypeError, ValueError) as exc:
         raise ValidationError(f"{name}: tuned engine parameters missing or not numbers ({exc})") from exc
     for k, v in out.items():
@@ -92,16 +97,26 @@ def check_tuned(name: str, tuned: Any) -> dict[str, float]:
 
 
 class PyBulletEngine:
-    """The :class:`~pushpredict_core.predictors.hybrid.Engine` of the hybrids, on PyBullet."""
+    """The :class:`~pushpredict_core.predictors.hybrid.Engine` of the hybrids, on PyBullet, in the
+    ``physics`` baseline's scene ``scene``: ``rig`` (:class:`~rig_sim.stepper.StepEngine`) or ``mcube``
+    (:class:`~rig_sim.mcube_stepper.MCubeStepEngine`: the MIT set-up, the objects' real masses)."""
 
-    def __init__(self, tuned: dict[str, float], *, rate_hz: float, finger_radius: float, settle: bool) -> None:
-        self.tuned = dict(tuned)
+    def __init__(
+        self, tuned: dict[str, float], *, rate_hz: float, finger_radius: float, settle: bool, scene: str = "rig"
+    ) -> None:
+        if scene not in SCENE_PARAMS:
+            raise ValidationError(f"hybrid: scene {scene!r} unknown (expected one of {sorted(SCENE_PARAMS)})")
+        self.scene = scene
+        self.tuned = check_tuned("hybrid", tuned, scene)
         self.rate_hz = float(rate_hz)
         self.finger_radius = float(finger_radius)
         self.settle = bool(settle)
         self.world = _replay_world(self.finger_radius)
-        substeps(self.rate_hz, self.world)
-        self._engines: dict[str, StepEngine] = {}
+        if scene == "mcube":
+            mcube_substeps(self.rate_hz)
+        else:
+            substeps(self.rate_hz, self.world)
+        self._engines: dict[str, StepEngine | MCubeStepEngine] = {}
         self._last: tuple[str, Pose] | None = None
         self._known: dict[bytes, tuple[FloatArray, FloatArray]] = {}
 
@@ -120,14 +135,20 @@ class PyBulletEngine:
         return self
 
     def __deepcopy__(self, memo: dict[int, Any]) -> PyBulletEngine:
-        return PyBulletEngine(self.tuned, rate_hz=self.rate_hz, finger_radius=self.finger_radius, settle=self.settle)
+        return PyBulletEngine(self.tuned, rate_hz=self.rate_hz, finger_radius=self.finger_radius, settle=self.settle,
+                              scene=self.scene)
 
-    def engine_for(self, object_id: str, shape: Shape) -> StepEngine:
+    def engine_for(self, object_id: str, shape: Shape) -> StepEngine | MCubeStepEngine:
         key = json.dumps([object_id, shape.to_dict()], sort_keys=True, default=str)
         eng = self._engines.get(key)
         if eng is None:
-            phys = nominal_physics(object_id, shape, self.tuned)
-            eng = self._engines[key] = StepEngine(shape, phys, rate_hz=self.rate_hz, world=self.world)
+            if self.scene == "mcube":
+                params = MCubePhysics(mass=mcube_mass(object_id, shape), **self.tuned)
+                eng = MCubeStepEngine(shape, params, rate_hz=self.rate_hz, pusher_radius=self.finger_radius)
+            else:
+                phys = nominal_physics(object_id, shape, self.tuned)
+                eng = StepEngine(shape, phys, rate_hz=self.rate_hz, world=self.world)
+            self._engines[key] = eng
         return eng
 
     def _key(self, *parts: Any) -> str:
@@ -166,7 +187,7 @@ class PyBulletEngine:
         out = []
         for ep in episodes:
             key = self._key(ep.finger_pos, ep.object_pos, ep.object_quat, ep.object_id, ep.shape.to_dict(),
-                            self.tuned, self.rate_hz, self.finger_radius)
+                            self.tuned, self.rate_hz, self.finger_radius, self.scene)
             hit = _PROPOSALS.get(key)
             if hit is None:
                 hit = self._forced(ep)
@@ -271,9 +292,8 @@ class _Hybrid(ResidualKernel):
         return self.tuning.to_dict()
 
     def _physics(self, rate_hz: float) -> PhysicsPredictor:
-        # the step engine is the rig's scene: ``auto`` means ``rig`` here (``mcube`` is refused)
-        tuning = {**self.tuning.to_dict(), "scene": "rig"}
-        return PhysicsPredictor(rate_hz=rate_hz, **tuning)
+        """The ``physics`` baseline the engine is tuned as (its scene: ``auto`` picks ``mcube`` for the MIT pushes)."""
+        return PhysicsPredictor(rate_hz=rate_hz, **self.tuning.to_dict())
 
     def _check_settings(self) -> None:
         super()._check_settings()
@@ -281,9 +301,6 @@ class _Hybrid(ResidualKernel):
             self.tuning.check()
         except ValidationError as exc:
             raise ValidationError(f"{self.name}: {exc}") from exc
-        if self.tuning.scene == "mcube":
-            raise ValidationError(f"{self.name}: scene 'mcube' is not supported by the hybrid's step engine "
-                                  "(the rig's scene only: 'auto' or 'rig')")
 
     def _fit(self, episodes: list[Episode]) -> None:
         """Tune the engine as ``physics`` does, then learn the residuals of its proposals."""
@@ -293,7 +310,7 @@ class _Hybrid(ResidualKernel):
         self.tuning_score_ = float(phys.tuning_score_)
         self.rate_hz_ = rate
         self.engine_ = PyBulletEngine(self.tuned_, rate_hz=rate, finger_radius=phys.finger_radius_,
-                                      settle=phys.settle_)
+                                      settle=phys.settle_, scene=phys.scene_)
         super()._fit(episodes)
 
     def _training_states(self, episodes: list[Episode]) -> None:
@@ -303,7 +320,7 @@ class _Hybrid(ResidualKernel):
         arrays, extra = super()._get_state()
         eng = self.engine_
         extra["engine"] = {"tuned": self.tuned_, "tuning_score": self.tuning_score_, "rate_hz": eng.rate_hz,
-                           "finger_radius": eng.finger_radius, "settle": eng.settle}
+                           "finger_radius": eng.finger_radius, "settle": eng.settle, "scene": eng.scene}
         return arrays, extra
 
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
@@ -311,7 +328,11 @@ class _Hybrid(ResidualKernel):
         e = extra.get("engine")
         if not isinstance(e, dict):
             raise ValidationError(f"{self.name}: the model file has no engine parameters")
-        self.tuned_ = check_tuned(self.name, e.get("tuned"))
+        scene = e.get("scene", "rig")  # files written before the MCube step engine used the rig's scene
+        if scene not in SCENE_PARAMS:
+            raise ValidationError(f"{self.name}: scene {scene!r} in the model file unknown "
+                                  f"(expected one of {sorted(SCENE_PARAMS)})")
+        self.tuned_ = check_tuned(self.name, e.get("tuned"), str(scene))
         rate, radius = e.get("rate_hz"), e.get("finger_radius")
         if not (isinstance(radius, (int, float)) and 0.0 < radius <= 0.1):
             raise ValidationError(f"{self.name}: finger_radius in the model file must be in (0, 0.1] m, got {radius!r}")
@@ -320,7 +341,7 @@ class _Hybrid(ResidualKernel):
         self.tuning_score_ = float(e.get("tuning_score", float("nan")))
         self.rate_hz_ = float(rate)
         self.engine_ = PyBulletEngine(self.tuned_, rate_hz=float(rate), finger_radius=float(radius),
-                                      settle=bool(e.get("settle", True)))
+                                      settle=bool(e.get("settle", True)), scene=str(scene))
 
 
 @register

@@ -26,6 +26,8 @@ estimates them from the previous and the current pose (zero at the first step).
 
 from __future__ import annotations
 
+from typing import Self
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
@@ -65,7 +67,48 @@ def finite_difference_velocity(
     return np.atleast_2d(lin), np.atleast_2d(ang)
 
 
-class StepEngine:
+class SteppedScene:
+    """What the step engines share: a context manager around ``close()``, and :meth:`step_from` from
+    their ``set_state`` and ``advance`` (and ``rate_hz``)."""
+
+    rate_hz: float
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def set_state(
+        self, obj_pos: ArrayLike, obj_quat: ArrayLike, lin_vel: ArrayLike, ang_vel: ArrayLike,
+        finger_pos: ArrayLike, finger_vel: ArrayLike,
+    ) -> None:
+        raise NotImplementedError
+
+    def advance(self, finger_from: ArrayLike, finger_to: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                                               FloatArray]:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def step_from(
+        self,
+        obj_pos: ArrayLike,
+        obj_quat: ArrayLike,
+        lin_vel: ArrayLike,
+        ang_vel: ArrayLike,
+        finger_pos: ArrayLike,
+        finger_next: ArrayLike,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``set_state`` (the finger moving at the planned velocity), then ``advance``."""
+        a = np.asarray(finger_pos, dtype=float)
+        b = np.asarray(finger_next, dtype=float)
+        self.set_state(obj_pos, obj_quat, lin_vel, ang_vel, a, (b - a) * self.rate_hz)
+        return self.advance(a, b)
+
+
+class StepEngine(SteppedScene):
     """A finger-mode PyBullet rig advanced one recording step at a time (see the module docstring).
 
     Parameters
@@ -96,12 +139,6 @@ class StepEngine:
     # ------------------------------------------------------------ lifecycle
     def close(self) -> None:
         self.rig.close()
-
-    def __enter__(self) -> StepEngine:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def set_physics(self, physics: ObjectPhysics) -> None:
         """Change the object's friction and restitution in place (mass and COM must stay)."""
@@ -171,21 +208,6 @@ class StepEngine:
             change(cid, tgt, maxForce=fmax)
             step()
         return self.get_state()
-
-    def step_from(
-        self,
-        obj_pos: ArrayLike,
-        obj_quat: ArrayLike,
-        lin_vel: ArrayLike,
-        ang_vel: ArrayLike,
-        finger_pos: ArrayLike,
-        finger_next: ArrayLike,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """:meth:`set_state` (the finger moving at the planned velocity), then :meth:`advance`."""
-        a = np.asarray(finger_pos, dtype=float)
-        b = np.asarray(finger_next, dtype=float)
-        self.set_state(obj_pos, obj_quat, lin_vel, ang_vel, a, (b - a) * self.rate_hz)
-        return self.advance(a, b)
 
     def settle(self, obj_pos: ArrayLike, obj_quat: ArrayLike, finger_pos: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Place the object at rest with the finger held at ``finger_pos`` and let it settle

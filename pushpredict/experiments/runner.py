@@ -96,9 +96,10 @@ def plan_cells(
         settings = variant_settings(v, prof, selection, exp.train_key)
         if radius is not None and accepts(v, "finger_radius"):
             settings["finger_radius"] = radius
-        if exp.real and v.family == "engine" and accepts(v, "scene"):
-            # the MCube scene (cylindrical pusher, real masses; rig_sim.mcube), named so that the cells of
-            # the rig's scene, which the physics baseline replayed the real pushes in before, are not reused
+        if exp.real and accepts(v, "scene"):
+            # the MCube scene (cylindrical pusher, real masses; rig_sim.mcube) for physics and the hybrid's
+            # step engine, named so that the cells of the rig's scene, which both used on the real pushes
+            # before, are not reused
             settings["scene"] = "mcube"
         label = v.label.replace(" ", "_")
         group = model_file = None

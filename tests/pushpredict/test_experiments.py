@@ -305,10 +305,12 @@ def test_leave_one_shape_out_trains_on_the_other_shapes(tmp_path: Path) -> None:
     # physics has no finger_radius setting: its replay takes the radius from the pushes' params (tested in rig_sim)
     assert {c.settings.get("finger_radius") for c in r1 if c.variant.name not in ("static", "physics")} == {0.0047}
     assert any(c.variant.name == "physics" for c in r1)
-    # physics replays the real pushes in the MCube scene (rig_sim.mcube), named in its cells (not the rig's
-    # scene of earlier runs); the hybrid's step engine stays the rig's
+    # physics replays the real pushes in the MCube scene (rig_sim.mcube), and the hybrid's step engine
+    # steps it, named in their cells (not the rig's scene of earlier runs)
     for c in [*cells, *r1]:
-        assert c.settings.get("scene") == ("mcube" if c.variant.name == "physics" else None), c.variant
+        engine = c.variant.name in ("physics", "HYBRID-KDEF-GA")
+        assert c.settings.get("scene") == ("mcube" if engine else None), c.variant
+    assert any(c.variant.name == "HYBRID-KDEF-GA" for c in r1)
 
 
 # -- cells: ids kept from the task dicts of the old runner ----------------------------------------

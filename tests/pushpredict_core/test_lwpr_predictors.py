@@ -282,9 +282,11 @@ def test_a_model_file_written_before_the_settings_object_loads_and_predicts_iden
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
                                 rng=0)
-    np.testing.assert_array_equal(pos, want["pos"])
-    np.testing.assert_array_equal(quat, want["quat"])
-    np.testing.assert_array_equal(conf, want["conf"])
+    # the same to the last bits: numpy's AVX-512 kernels (exp, trigonometry) round some results one ulp
+    # apart from the AVX2 ones of the machine that wrote the file (bit for bit there, and here with
+    # NPY_DISABLE_CPU_FEATURES set to the AVX-512 features; tests/data/models/README.md)
+    for got, key in ((pos, "pos"), (quat, "quat"), (conf, "conf")):
+        np.testing.assert_allclose(got, want[key], rtol=1e-12, atol=1e-15)
 
 
 def test_model_files_keep_the_settings_as_given(data, tmp_path: Path) -> None:

@@ -449,7 +449,7 @@ def test_the_hybrid_tunes_its_engine_with_the_physics_baselines_tuning_settings(
     assert isinstance(hyb.tuning, PhysicsTuning) and hyb.tuning == phys.tuning == PhysicsTuning(**tuning)
     assert make_predictor("HYBRID-KDEF-GA").tuning == PhysicsTuning()
     engine = hyb._physics(30.0)
-    assert engine.tuning == replace(hyb.tuning, scene="rig") and engine.rate_hz == 30.0  # its step engine's scene
+    assert engine.tuning == hyb.tuning and engine.rate_hz == 30.0  # its scene too (auto: mcube for MIT pushes)
     assert {k: DEFAULT_SETTINGS[k] for k in TUNING} == PhysicsTuning().to_dict()  # one set of defaults
 
 
@@ -467,6 +467,8 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
         want = {k: z[k] for k in z.files}
     pos, quat, conf = m.rollout(want["finger_pos"], want["finger_quat"], want["object_pos0"], want["object_quat0"],
                                 rng=3)
-    np.testing.assert_array_equal(pos, want["pos"])
-    np.testing.assert_array_equal(quat, want["quat"])
-    np.testing.assert_array_equal(conf, want["conf"])
+    # the same to the last bits: numpy's AVX-512 kernels (exp, trigonometry) round some results one ulp
+    # apart from the AVX2 ones of the machine that wrote the file (bit for bit there, and here with
+    # NPY_DISABLE_CPU_FEATURES set to the AVX-512 features; tests/data/models/README.md)
+    for got, key in ((pos, "pos"), (quat, "quat"), (conf, "conf")):
+        np.testing.assert_allclose(got, want[key], rtol=1e-12, atol=1e-15)

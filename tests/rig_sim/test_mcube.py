@@ -190,8 +190,3 @@ def test_an_mcube_model_file_records_its_scene_and_predicts_identically(mit: lis
 def test_bad_scene_settings_are_refused(mit: list[Episode], settings: dict, match: str) -> None:
     with pytest.raises(ValidationError, match=match):
         make_predictor("physics", **settings).fit(mit[:1])
-
-
-def test_the_hybrid_refuses_the_mcube_scene(mit: list[Episode]) -> None:
-    with pytest.raises(ValidationError, match="HYBRID-KDEF-GA: scene 'mcube' is not supported"):
-        make_predictor("HYBRID-KDEF-GA", scene="mcube").fit(mit[:1])
