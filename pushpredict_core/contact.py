@@ -87,19 +87,24 @@ def penetration_gap(shape: Shape, obj: Pose, finger: FloatArray, radius: float) 
     return radius - d
 
 
-def resolve_finger(shape: Shape, obj_next: Pose, finger_next: FloatArray, radius: float) -> tuple[Pose, FloatArray]:
+def resolve_finger(
+    shape: Shape, obj_next: Pose, finger_next: FloatArray, radius: float, slack: float = 0.0
+) -> tuple[Pose, FloatArray]:
     """Move penetrated objects out of the finger by the smallest table-plane translation.
 
     Parameters
     ----------
     obj_next : predicted object poses ``B_t+1`` ``(K, .)``, table frame.
     finger_next : ``(K, 3)`` finger-sphere centres ``A_t+1``, table frame.
+    radius : the finger sphere's radius (m).
+    slack : penetration left as it is (m, >= 0): an object is moved only where the sphere is
+        deeper, and only until it is ``slack`` deep.
 
     Returns
     -------
     poses : ``(K, .)`` with each penetrated object translated along the horizontal part of
-        the contact normal until the sphere touches the surface (orientation unchanged; not
-        moved where the normal is within 30 degrees of vertical).
+        the contact normal until the sphere is ``slack`` deep (touches the surface for 0;
+        orientation unchanged; not moved where the normal is within 30 degrees of vertical).
     depth : ``(K,)`` penetration before the correction (m).
     """
     inv = inverse(obj_next)
@@ -110,13 +115,13 @@ def resolve_finger(shape: Shape, obj_next: Pose, finger_next: FloatArray, radius
     horiz = n_table.copy()
     horiz[:, 2] = 0.0
     norm = np.linalg.norm(horiz, axis=1)
-    ok = (depth > 0) & (norm > 0.5)
+    ok = (depth > slack) & (norm > 0.5)
     p = obj_next.p.copy()
     if np.any(ok):
         u = horiz[ok] / norm[ok, None]
         # moving the object by -s u moves the sphere by +s u relative to it; the normal's
         # horizontal part covers |n_h| of the depth per unit of travel
-        p[ok] -= u * (depth[ok] / norm[ok])[:, None]
+        p[ok] -= u * ((depth[ok] - slack) / norm[ok])[:, None]
     return Pose(p, obj_next.q.copy()), depth
 
 

@@ -230,8 +230,11 @@ def _worker(args: tuple[str, str, np.random.SeedSequence, WorldConfig, PushOptio
 
 
 def _context() -> Any:
-    methods = mp.get_all_start_methods()
-    return mp.get_context("fork" if "fork" in methods else "spawn")
+    """The workers' start method: ``spawn`` (fresh interpreters).  ``fork`` was used before 2026-12-25;
+    a forked worker inherits the parent's signal handlers and the locks its threads hold (tqdm's, a
+    pool's), and an ``experiment all --profile smoke`` hung with its parent waiting in the pool's
+    ``terminate()`` for a forked worker blocked on a semaphore (rig_sim/workers.py)."""
+    return mp.get_context("spawn")
 
 
 def check_options(opts: PushOptions) -> None:

@@ -8,6 +8,8 @@ For the clean world (no per-trial variation, no observation noise) and the defau
 
 - ``KDEF-GA quat`` as in the paper (rule-of-thumb bandwidths, no contact term),
 - the same with learned bandwidths only, with the contact constraint only, and with both (LB+C),
+  LB+C also with every penetration of the finger resolved (``finger_slack=0``, the rule before
+  2026-12-25) and with none resolved (``finger_slack=0.1``),
 - ``physics`` (the tuned PyBullet baseline), ``static`` and ``attached``,
 
 and prints a markdown table of E_av^norm ± standard error over all test pushes, over those
@@ -46,6 +48,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "KDEF-GA quat (paper)": ("KDEF-GA", {**KDE, "bandwidths": "rule-of-thumb", "contact_constraint": False}),
     "KDEF-GA quat, learned bandwidths": ("KDEF-GA", {**KDE, "contact_constraint": False}),
     "KDEF-GA quat, contact constraint": ("KDEF-GA", {**KDE, "bandwidths": "rule-of-thumb"}),
+    "KDEF-GA quat LB+C, slack 0 (before)": ("KDEF-GA", {**KDE, "finger_slack": 0.0}),
+    "KDEF-GA quat LB+C, no resolution": ("KDEF-GA", {**KDE, "finger_slack": 0.1}),
     "KDEF-GA quat LB+C (default)": ("KDEF-GA", {**KDE}),
     "physics": ("physics", {}),
     "static": ("static", {}),

@@ -215,6 +215,9 @@ class ResidualKernel(_KernelPredictor):
         gain: float | str = 1.0, gain_folds: int = 3, gain_pushes: int = 10, gain_rule: str = "one-se",
         state_smoothing: int = 0, **kernel: Any
     ) -> None:
+        # every penetration of a correction stays resolved (the proposal it corrects is the engine's,
+        # contact-consistent; a hybrid with slack is not measured): see kdef.DEFAULT_FINGER_SLACK
+        kernel.setdefault("finger_slack", 0.0)
         super().__init__(**kernel)
         self.estimator = estimator
         self.prior_weight = prior_weight
@@ -444,7 +447,8 @@ class ResidualKernel(_KernelPredictor):
         changed = np.any(to_vectors(motion, self.param) != self._identity((len(conf),)), axis=-1)
         nxt = compose(proposal, motion)
         if self.contact_constraint and np.any(changed):
-            fixed, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
+            slack = float(self.finger_slack)
+            fixed, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius, slack)
             nxt = Pose(np.where(changed[:, None], fixed.p, proposal.p), np.where(changed[:, None], fixed.q, proposal.q))
         nxt = Pose(np.where(changed[:, None], nxt.p, proposal.p), np.where(changed[:, None], nxt.q, proposal.q))
         return nxt, conf, changed

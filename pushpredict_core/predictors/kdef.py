@@ -97,6 +97,15 @@ DEFAULT_FALL_RATE_DEG = 6.0
 MIN_FALL_SAMPLES = 20
 #: ``learned``: per-block multipliers chosen on held-out pushes; ``rule-of-thumb``: the paper's bandwidths
 BANDWIDTH_MODES = ("learned", "rule-of-thumb")
+#: ``finger_slack`` (m; ``contact_constraint`` on): how deep the finger may stay inside the
+#: optimiser's chosen pose before a rollout step moves the object out along the contact's horizontal
+#: normal, by the depth beyond it (:func:`~pushpredict_core.contact.resolve_finger`).  Within it the
+#: optimiser's penetration term alone keeps the finger on the surface.  KDEF's default since
+#: 2026-12-25 is ``DEFAULT_FINGER_SLACK``; 0 is the rule before (every penetration resolved; the
+#: hybrid's default), ``MAX_FINGER_SLACK`` resolves nothing.  Measured in docs/results.md ("The
+#: finger's resolution step").
+DEFAULT_FINGER_SLACK = 3e-3
+MAX_FINGER_SLACK = 0.1
 #: ``fast`` (default): ``compiled`` with the k-d tree in the principal subspace the factor's rows span
 #: (``FactorDensity.neighbours(fast=True)``), a compiled merge of its answers and the kernel
 #: sums' exponentials vectorised (``compiled.exp_sum``), the same predictions to rounding;
@@ -158,6 +167,7 @@ class _KernelPredictor(Predictor):
         contact_tolerance: float = 1e-3,
         support_gap: float = 3e-3,
         fall_rate_deg: float | None = None,
+        finger_slack: float = DEFAULT_FINGER_SLACK,
         engine: str = "fast",
         neighbour_eps: float = 0.0,
     ) -> None:
@@ -185,6 +195,7 @@ class _KernelPredictor(Predictor):
         self.contact_tolerance = contact_tolerance
         self.support_gap = support_gap
         self.fall_rate_deg = fall_rate_deg
+        self.finger_slack = finger_slack
         self.engine = engine
         self.neighbour_eps = neighbour_eps
 
@@ -219,6 +230,10 @@ class _KernelPredictor(Predictor):
                 f"{self.name}: neighbour_eps must be in [0, {MAX_NEIGHBOUR_EPS:g}], got {self.neighbour_eps!r}")
         if not (isinstance(self.support_gap, (int, float)) and 0.0 < self.support_gap <= 0.1):
             raise ValidationError(f"{self.name}: support_gap must be in (0, 0.1] m, got {self.support_gap!r}")
+        if isinstance(self.finger_slack, bool) or not (
+                isinstance(self.finger_slack, (int, float)) and 0.0 <= self.finger_slack <= MAX_FINGER_SLACK):
+            raise ValidationError(
+                f"{self.name}: finger_slack must be in [0, {MAX_FINGER_SLACK:g}] m, got {self.finger_slack!r}")
         if self.fall_rate_deg is not None and not (
                 isinstance(self.fall_rate_deg, (int, float)) and 0.0 <= self.fall_rate_deg <= 90.0):
             raise ValidationError(
@@ -326,6 +341,15 @@ class _KernelPredictor(Predictor):
         return arrays, {"factors": self.factor_names_, "densities": metas, "n_samples": self.n_samples_,
                         "selection": getattr(self, "selection_", None),
                         "fall_rate_deg": self._fall_rate(), "fall_samples": getattr(self, "fall_samples_", 0)}
+
+    @classmethod
+    def from_state(cls, arrays: dict[str, FloatArray], meta: dict[str, Any]) -> Any:
+        """:meth:`Predictor.from_state`; files written before ``finger_slack`` existed resolved every
+        penetration of the finger, and load so (slack 0), predicting as before."""
+        settings = meta.get("settings")
+        if isinstance(settings, dict) and "finger_slack" not in settings:
+            meta = {**meta, "settings": {**settings, "finger_slack": 0.0}}
+        return super().from_state(arrays, meta)
 
     def _set_state(self, arrays: dict[str, FloatArray], extra: dict[str, Any]) -> None:
         self.env_frames_ = env_frames_for(self.shape_, arrays["env_frames"])
@@ -563,23 +587,28 @@ class _KernelPredictor(Predictor):
         return -0.5 * ((fd + td) / self.contact_tolerance) ** 2
 
     def step(self, finger: Pose, finger_next: Pose, obj: Pose, rng: np.random.Generator) -> tuple[Pose, FloatArray]:
-        """Next object poses (eq. 27's mode); with ``contact_constraint`` any penetration of the
-        finger left by the optimiser is resolved by :func:`~pushpredict_core.contact.resolve_finger`."""
+        """Next object poses (eq. 27's mode); with ``contact_constraint`` the finger's penetration
+        beyond ``finger_slack`` left by the optimiser is resolved by
+        :func:`~pushpredict_core.contact.resolve_finger`."""
         motion, conf = self.predict_motion(finger, finger_next, obj, rng)
         return self._settle(compose(obj, motion), finger_next), conf
 
     def _settle(self, nxt: Pose, finger_next: Pose) -> Pose:
-        """With ``contact_constraint``: resolve finger penetration and let unsupported objects fall."""
+        """With ``contact_constraint``: resolve the finger's penetration beyond ``finger_slack``, and let
+        unsupported objects fall (resolving again after a fall)."""
         if self.contact_constraint:
-            nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
+            slack = float(self.finger_slack)
+            resolve = slack < MAX_FINGER_SLACK
+            if resolve:
+                nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius, slack)
             rate = self._fall_rate()
             if rate > 0:
                 outline, com = self._geometry()
                 gap = -penetration_gap(self.shape_, nxt, finger_next.p, self.finger_radius)
                 nxt, settled = settle_unsupported(self.shape_, outline, com, nxt, gap > self.support_gap,
                                                   np.radians(rate))
-                if np.any(settled):  # a fall must not end inside the finger either
-                    nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius)
+                if resolve and np.any(settled):  # a fall must not end inside the finger either
+                    nxt, _depth = resolve_finger(self.shape_, nxt, finger_next.p, self.finger_radius, slack)
         return nxt
 
     def sample_step(

@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "pushpredict_core")
 from sliding_block import sliding_episodes
 
 from pushpredict.cli import main
+from pushpredict_core.predictors.kdef import DEFAULT_FINGER_SLACK
 from pushpredict_data.bags import write_episodes
 
 
@@ -37,7 +38,8 @@ def test_train_prints_the_chosen_bandwidths_and_diagnose_reports(tmp_path, bags,
     assert all(1.0 <= v <= 100.0 for v in s["effective_neighbours"].values())
     assert doc["rollout"]["all"]["episodes"] == 4
     assert doc["static"]["all"]["E_av_norm"] <= 1.0 + 1e-9
-    assert doc["penetration_m"]["max"] <= 1e-9  # contact constraint on by default
+    # contact constraint on by default: the finger never deeper than the slack (3 mm)
+    assert doc["penetration_m"]["max"] <= DEFAULT_FINGER_SLACK + 1e-9
     assert doc["bandwidths"]["mode"] == "learned" and doc["bandwidths"]["selection"]["holdout_pushes"] == 2
     # the static predictor: no motion at all, so the motion ratio is 0 and every moving step has a zero mode
     static = tmp_path / "s.npz"

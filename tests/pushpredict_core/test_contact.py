@@ -67,6 +67,20 @@ def test_resolve_moves_the_box_along_the_face_normal_until_the_sphere_touches() 
     np.testing.assert_array_equal(out.q, obj.q)
 
 
+def test_resolve_with_slack_leaves_the_sphere_that_deep_and_shallower_ones_alone() -> None:
+    from scipy.spatial.transform import Rotation
+    obj = Pose(np.array([[0.0, 0.0, 0.075]] * 2), yaw_quat(np.array([0.4, 0.4])))
+    local = np.array([[0.05 + RADIUS - 0.004, 0.01, 0.0], [0.05 + RADIUS - 0.002, 0.01, 0.0]])  # 4 and 2 mm deep
+    finger = obj.p + Rotation.from_quat(obj.q).apply(local)
+    out, depth = resolve_finger(BOX, obj, finger, RADIUS, 0.003)
+    np.testing.assert_allclose(depth, [0.004, 0.002], atol=1e-12)
+    after = penetration_depths(BOX, finger, out.p, out.q, RADIUS)
+    np.testing.assert_allclose(after, [0.003, 0.002], atol=1e-12)  # moved by 1 mm; not moved
+    normal = Rotation.from_quat(obj.q[0]).apply([1.0, 0.0, 0.0])
+    np.testing.assert_allclose(out.p[0] - obj.p[0], -0.001 * normal, atol=1e-12)
+    np.testing.assert_array_equal(out.p[1], obj.p[1])
+
+
 def test_resolve_leaves_objects_out_of_contact_alone() -> None:
     obj = Pose(np.array([[0.0, 0.0, 0.075]]), np.array([[0, 0, 0, 1.0]]))
     out, depth = resolve_finger(BOX, obj, np.array([[0.2, 0.0, 0.05]]), RADIUS)
@@ -81,20 +95,22 @@ def block_data():
 
 def test_contact_constraint_keeps_the_finger_out_of_the_predicted_box(block_data) -> None:
     train, test = block_data
-    preds = {}
-    for on in (False, True):
-        m = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb", contact_constraint=on).fit(train)
-        fp = np.stack([e.finger_pos for e in test])
-        fq = np.stack([e.finger_quat for e in test])
-        op = np.stack([e.object_pos[0] for e in test])
-        oq = np.stack([e.object_quat[0] for e in test])
+    fp = np.stack([e.finger_pos for e in test])
+    fq = np.stack([e.finger_quat for e in test])
+    op = np.stack([e.object_pos[0] for e in test])
+    oq = np.stack([e.object_quat[0] for e in test])
+    pen = {}
+    for label, settings in (("off", {"contact_constraint": False}), ("term", {"finger_slack": 0.1}),
+                            ("normal", {"finger_slack": 0.0}), ("slack", {"finger_slack": 1e-3})):
+        m = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb", **settings).fit(train)
         pp, pq, conf = m.rollout(fp, fq, op, oq, rng=0)
-        preds[on] = [(pp[i], pq[i], conf[i]) for i in range(len(test))]
-    off = rollout_penetration(test, preds[False], RADIUS)
-    on_ = rollout_penetration(test, preds[True], RADIUS)
-    # the resolution step leaves no penetration at all; without it the finger sinks in
-    assert on_["max"] <= 1e-9
-    assert off["max"] > 1e-3
+        pen[label] = rollout_penetration(test, [(pp[i], pq[i], conf[i]) for i in range(len(test))], RADIUS)
+    # the resolution step leaves no penetration at all; without the constraint the finger sinks in;
+    # the optimiser's term alone keeps it within a few mm; a slack bounds it (1 mm here)
+    assert pen["normal"]["max"] <= 1e-9
+    assert pen["off"]["max"] > 1e-3
+    assert pen["term"]["median_of_push_max"] < 0.3 * pen["off"]["median_of_push_max"], pen
+    assert pen["slack"]["max"] <= 1e-3 + 1e-9 and pen["term"]["max"] > 1e-3 + 1e-6, pen
 
 
 def test_contact_settings_are_checked() -> None:
@@ -104,6 +120,9 @@ def test_contact_settings_are_checked() -> None:
         make_predictor("KDEF-GA", contact_tolerance=0.0).fit(train)
     with pytest.raises(ValidationError, match="contact_constraint must be true or false"):
         make_predictor("KDEF-GA", contact_constraint="yes").fit(train)
+    for bad in (-1e-3, 0.2, True, "3 mm"):
+        with pytest.raises(ValidationError, match=r"finger_slack must be in \[0, 0.1\] m"):
+            make_predictor("KDEF-GA", finger_slack=bad).fit(train)
 
 
 def _tilted_box(angle_deg: float, about_far_edge: bool = True):

@@ -420,6 +420,7 @@ DEFAULT_SETTINGS = {
     "weight": 0.6, "tol": 0.001, "patience": 3, "bandwidths": "learned", "bandwidth_scales": None,
     "selection_budget": 120.0, "selection_holdout": 0.1, "selection_steps": 600, "selection_evaluations": 80,
     "contact_constraint": True, "contact_tolerance": 0.001, "support_gap": 0.003, "fall_rate_deg": None,
+    "finger_slack": 0.0,  # the hybrid resolves every penetration, as before (KDEF's default is 3 mm)
     "engine": "fast",  # the kernel predictors' default since issue 16 part 1 (was "compiled")
     "neighbour_eps": 0.0,  # the exact neighbour search (issue 16); the v1 file loads with it
 }
@@ -461,7 +462,8 @@ def test_a_model_file_written_before_the_tuning_object_loads_and_predicts_identi
     # the file predates resync_tol, the correction gain, the MCube scene's settings and neighbour_eps
     assert {**meta["settings"], "resync_tol": 0.0, "scene": "auto", "surface_friction": None,
             "pusher_friction": None, "gain": 1.0, "gain_folds": 3, "gain_pushes": 10,
-            "gain_rule": "one-se", "state_smoothing": 0, "neighbour_eps": 0.0} == m.get_settings()
+            "gain_rule": "one-se", "state_smoothing": 0, "neighbour_eps": 0.0,
+            "finger_slack": 0.0} == m.get_settings()
     assert m.correction_summary() == {"gain": 1.0, "resync_tol": 0.0, "selection": None}
     with np.load(MODELS / "hybrid-kdef-ga-v1.expected.npz") as z:
         want = {k: z[k] for k in z.files}

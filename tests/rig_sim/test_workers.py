@@ -76,3 +76,56 @@ def test_workers_die_with_their_killed_parent(tmp_path: Path) -> None:
             os.kill(worker, signal.SIGKILL)
     _worker, alive = _worker_after_parent_killed(tmp_path, "on", 10.0)
     assert not alive
+
+
+FORKED = textwrap.dedent(
+    """
+    import multiprocessing as mp, os, signal, sys, time
+    from pushpredict_data.outputs import Terminated
+    from rig_sim.workers import die_with_parent
+
+    def raise_terminated(signum, frame):  # the CLI's handler, which a fork worker inherits
+        raise Terminated()
+
+    def task(path):
+        with open(path, "w") as f:
+            f.write(str(os.getpid()))
+        time.sleep(120)
+
+    if __name__ == "__main__":
+        signal.signal(signal.SIGTERM, raise_terminated)
+        init = die_with_parent if sys.argv[2] == "on" else None
+        with mp.get_context("fork").Pool(1, initializer=init) as pool:
+            res = pool.apply_async(task, (sys.argv[1],))
+            while not os.path.exists(sys.argv[1]) or not open(sys.argv[1]).read():
+                time.sleep(0.05)
+            worker = pool._pool[0]
+            os.kill(worker.pid, signal.SIGTERM)
+            worker.join(5)
+            print(worker.exitcode, flush=True)
+            if worker.exitcode is None:
+                os.kill(worker.pid, signal.SIGKILL)
+            os._exit(0)
+    """
+)
+
+
+def _forked_worker_exitcode(tmp_path: Path, initializer: str) -> int | None:
+    script = tmp_path / "forked.py"
+    script.write_text(FORKED)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    r = subprocess.run([sys.executable, str(script), str(tmp_path / f"fork-{initializer}.pid"), initializer],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    code = r.stdout.split()[-1]
+    return None if code == "None" else int(code)
+
+
+def test_a_forked_pool_worker_dies_of_sigterm_at_once_despite_an_inherited_handler(tmp_path: Path) -> None:
+    """With the initializer the worker ends by the signal itself (exit code -SIGTERM), running no Python
+    code that could block on a lock inherited from the parent; without it the inherited handler raises
+    in the worker (``Terminated``, a KeyboardInterrupt), which then leaves through Python's exit path
+    (exit code 1)."""
+    assert _forked_worker_exitcode(tmp_path, "on") == -signal.SIGTERM
+    assert _forked_worker_exitcode(tmp_path, "off") == 1
+
