@@ -198,3 +198,23 @@ def test_fall_rate_is_learned_from_falls_in_the_data_or_defaults() -> None:
     from pushpredict_core.errors import ValidationError
     with pytest.raises(ValidationError, match="fall_rate_deg"):
         make_predictor("KDEF-GA", fall_rate_deg=400.0).fit(train)
+
+
+def test_a_model_state_without_finger_slack_loads_with_the_rule_before(block_data) -> None:
+    """State written before the setting existed (no ``finger_slack`` among its settings) loads with
+    slack 0, every penetration resolved as then, and predicts as a model fitted with slack 0."""
+    from pushpredict_core.predictors.kdef import KDEFGA
+
+    train, test = block_data
+    old = make_predictor("KDEF-GA", param="quat", bandwidths="rule-of-thumb", finger_slack=0.0).fit(train[:10])
+    arrays, meta = old.get_state()
+    del meta["settings"]["finger_slack"]
+    loaded = KDEFGA.from_state(arrays, meta)
+    assert loaded.finger_slack == 0.0
+    ep = test[0]
+    args = (ep.finger_pos[None], ep.finger_quat[None], ep.object_pos[:1], ep.object_quat[:1])
+    np.testing.assert_array_equal(loaded.rollout(*args, rng=0)[0], old.rollout(*args, rng=0)[0])
+    arrays, meta = old.get_state()
+    assert KDEFGA.from_state(arrays, meta).finger_slack == 0.0  # a recorded value is kept
+    meta["settings"]["finger_slack"] = 0.003
+    assert KDEFGA.from_state(arrays, meta).finger_slack == 0.003
