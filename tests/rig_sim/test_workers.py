@@ -97,13 +97,20 @@ FORKED = textwrap.dedent(
         init = die_with_parent if sys.argv[2] == "on" else None
         with mp.get_context("fork").Pool(1, initializer=init) as pool:
             res = pool.apply_async(task, (sys.argv[1],))
+            start = time.monotonic() + 30.0
             while not os.path.exists(sys.argv[1]) or not open(sys.argv[1]).read():
+                if time.monotonic() > start:
+                    print("the worker did not start", flush=True)
+                    os._exit(3)
                 time.sleep(0.05)
             worker = pool._pool[0]
             os.kill(worker.pid, signal.SIGTERM)
-            worker.join(5)
-            print(worker.exitcode, flush=True)
-            if worker.exitcode is None:
+            deadline = time.monotonic() + 5.0
+            while worker.exitcode is None and time.monotonic() < deadline:  # never a blocking wait
+                time.sleep(0.05)
+            code = worker.exitcode
+            print(code, flush=True)
+            if code is None:  # hung on its way out: the fault the initializer removes
                 os.kill(worker.pid, signal.SIGKILL)
             os._exit(0)
     """
@@ -125,7 +132,8 @@ def test_a_forked_pool_worker_dies_of_sigterm_at_once_despite_an_inherited_handl
     """With the initializer the worker ends by the signal itself (exit code -SIGTERM), running no Python
     code that could block on a lock inherited from the parent; without it the inherited handler raises
     in the worker (``Terminated``, a KeyboardInterrupt), which then leaves through Python's exit path
-    (exit code 1)."""
+    (exit code 1) or hangs there (still running after 5 s: seen once in a clean-clone CI run, whose
+    parent then blocked in ``Process.join``, as the hung smoke experiment's did)."""
     assert _forked_worker_exitcode(tmp_path, "on") == -signal.SIGTERM
-    assert _forked_worker_exitcode(tmp_path, "off") == 1
+    assert _forked_worker_exitcode(tmp_path, "off") in (1, None)
 
