@@ -87,6 +87,10 @@ FORKED = textwrap.dedent(
     def raise_terminated(signum, frame):  # the CLI's handler, which a fork worker inherits
         raise Terminated()
 
+    def killed_with_parent():  # "off": the inherited handlers stay; only, no worker outlives this script
+        import ctypes
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+
     def task(path):
         with open(path, "w") as f:
             f.write(str(os.getpid()))
@@ -94,7 +98,7 @@ FORKED = textwrap.dedent(
 
     if __name__ == "__main__":
         signal.signal(signal.SIGTERM, raise_terminated)
-        init = die_with_parent if sys.argv[2] == "on" else None
+        init = die_with_parent if sys.argv[2] == "on" else killed_with_parent
         with mp.get_context("fork").Pool(1, initializer=init) as pool:
             res = pool.apply_async(task, (sys.argv[1],))
             start = time.monotonic() + 30.0
@@ -110,9 +114,7 @@ FORKED = textwrap.dedent(
                 time.sleep(0.05)
             code = worker.exitcode
             print(code, flush=True)
-            if code is None:  # hung on its way out: the fault the initializer removes
-                os.kill(worker.pid, signal.SIGKILL)
-            os._exit(0)
+            os._exit(0)  # the workers (a hung one, or the pool's replacement) die with this process
     """
 )
 
