@@ -204,6 +204,18 @@ class MCubeScene:
         self.client.resetBaseVelocity(self.pusher, [0, 0, 0], [0, 0, 0])
         self.client.changeConstraint(self._cid, p, maxForce=PUSHER_MAX_FORCE_N)
 
+    def settle(self, max_steps: int) -> None:
+        """Step until the object rests (24 steps in a row under 1 mm/s and 0.01 rad/s); raises
+        :class:`ValidationError` after ``max_steps``."""
+        quiet = 0
+        for _ in range(max_steps):
+            self.client.stepSimulation()
+            lin, ang = self.obj.velocity()
+            quiet = quiet + 1 if (np.linalg.norm(lin) < 1e-3 and np.linalg.norm(ang) < 1e-2) else 0
+            if quiet >= 24:
+                return
+        raise ValidationError(f"mcube: object '{self.shape.kind}' did not settle within {max_steps} steps")
+
     def pusher_penetration(self) -> float:
         """Deepest current pusher-object penetration (m, >= 0)."""
         pts = self.client.getContactPoints(self.obj.body, self.pusher)
@@ -264,15 +276,7 @@ def replay_mcube(
         scene.set_pusher(fp[0])
         c = scene.client
         if settle:
-            quiet = 0
-            for _ in range(ph.settle_max_steps):
-                c.stepSimulation()
-                lin, ang = scene.obj.velocity()
-                quiet = quiet + 1 if (np.linalg.norm(lin) < 1e-3 and np.linalg.norm(ang) < 1e-2) else 0
-                if quiet >= 24:
-                    break
-            else:
-                raise ValidationError(f"mcube: object '{shape.kind}' did not settle within {ph.settle_max_steps} steps")
+            scene.settle(ph.settle_max_steps)
         raw_p[0], raw_q[0] = scene.obj.raw_pose()
         if penetration is not None:
             penetration.append(0.0)

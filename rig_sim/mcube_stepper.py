@@ -18,25 +18,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pushpredict_core.errors import ValidationError
 from pushpredict_core.shapes import Shape
 from rig_sim.mcube import MCUBE_PHYSICS, PUSHER_MAX_FORCE_N, PUSHER_RADIUS_M, MCubePhysics, MCubeScene
-from rig_sim.stepper import SteppedScene
+from rig_sim.stepper import SteppedScene, record_substeps
 from rig_sim.world import PhysicsConfig
 
 FloatArray = NDArray[np.float64]
 
 
 def mcube_substeps(rate_hz: float, physics: PhysicsConfig = MCUBE_PHYSICS) -> int:
-    """Physics steps per recording step at ``rate_hz`` in the MCube scene; raises unless the rate
-    divides its physics rate (960 Hz by default)."""
-    if not (isinstance(rate_hz, (int, float)) and np.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
-        raise ValidationError(f"mcube stepper: rate_hz must be in [0.1, 1000] Hz, got {rate_hz!r}")
-    sub = 1.0 / (rate_hz * physics.time_step)
-    if abs(sub - round(sub)) > 1e-6:
-        raise ValidationError(
-            f"mcube stepper: rate {rate_hz:g} Hz does not divide the physics rate {1 / physics.time_step:g} Hz")
-    return round(sub)
+    """Physics steps per recording step at ``rate_hz`` in the MCube scene (960 Hz by default;
+    :func:`~rig_sim.stepper.record_substeps`)."""
+    return record_substeps(rate_hz, physics.time_step, "mcube stepper")
 
 
 class MCubeStepEngine(SteppedScene):
@@ -116,15 +109,6 @@ class MCubeStepEngine(SteppedScene):
         """Place the object at rest with the pusher held at ``finger_pos`` and step until it rests (as
         :func:`~rig_sim.mcube.replay_mcube` with ``settle=True``); returns the settled pose."""
         self.set_state(obj_pos, obj_quat, np.zeros(3), np.zeros(3), finger_pos, np.zeros(3))
-        quiet = 0
-        for _ in range(self.physics_config.settle_max_steps):
-            self.scene.client.stepSimulation()
-            lin, ang = self.scene.obj.velocity()
-            quiet = quiet + 1 if (np.linalg.norm(lin) < 1e-3 and np.linalg.norm(ang) < 1e-2) else 0
-            if quiet >= 24:
-                break
-        else:
-            raise ValidationError(f"mcube: object '{self.scene.shape.kind}' did not settle within "
-                                  f"{self.physics_config.settle_max_steps} steps")
+        self.scene.settle(self.physics_config.settle_max_steps)
         p, q, _l, _a = self.get_state()
         return p, q

@@ -26,6 +26,7 @@ estimates them from the previous and the current pose (zero at the first step).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Self
 
 import numpy as np
@@ -39,15 +40,20 @@ from rig_sim.world import ObjectPhysics, WorldConfig, load_world
 FloatArray = NDArray[np.float64]
 
 
-def substeps(rate_hz: float, world: WorldConfig) -> int:
-    """Physics steps per recording step at ``rate_hz``; raises unless the rate divides the physics rate."""
+def record_substeps(rate_hz: float, time_step: float, who: str = "stepper") -> int:
+    """Physics steps of ``time_step`` s per recording step at ``rate_hz``; raises (naming ``who``) unless
+    the rate is in [0.1, 1000] Hz and divides the physics rate."""
     if not (isinstance(rate_hz, (int, float)) and np.isfinite(rate_hz) and 0.1 <= rate_hz <= 1000.0):
-        raise ValidationError(f"stepper: rate_hz must be in [0.1, 1000] Hz, got {rate_hz!r}")
-    sub = 1.0 / (rate_hz * world.physics.time_step)
+        raise ValidationError(f"{who}: rate_hz must be in [0.1, 1000] Hz, got {rate_hz!r}")
+    sub = 1.0 / (rate_hz * time_step)
     if abs(sub - round(sub)) > 1e-6:
-        raise ValidationError(
-            f"stepper: rate {rate_hz:g} Hz does not divide the physics rate {1 / world.physics.time_step:g} Hz")
+        raise ValidationError(f"{who}: rate {rate_hz:g} Hz does not divide the physics rate {1 / time_step:g} Hz")
     return round(sub)
+
+
+def substeps(rate_hz: float, world: WorldConfig) -> int:
+    """Physics steps per recording step at ``rate_hz`` in ``world``'s physics (:func:`record_substeps`)."""
+    return record_substeps(rate_hz, world.physics.time_step)
 
 
 def finite_difference_velocity(
@@ -67,24 +73,25 @@ def finite_difference_velocity(
     return np.atleast_2d(lin), np.atleast_2d(ang)
 
 
-class SteppedScene:
+class SteppedScene(ABC):
     """What the step engines share: a context manager around ``close()``, and :meth:`step_from` from
     their ``set_state`` and ``advance`` (and ``rate_hz``)."""
 
     rate_hz: float
 
+    @abstractmethod
     def close(self) -> None:
-        raise NotImplementedError
+        """Free the engine's physics client."""
 
-    def set_state(
-        self, obj_pos: ArrayLike, obj_quat: ArrayLike, lin_vel: ArrayLike, ang_vel: ArrayLike,
-        finger_pos: ArrayLike, finger_vel: ArrayLike,
-    ) -> None:
-        raise NotImplementedError
+    @abstractmethod
+    def set_state(self, obj_pos: ArrayLike, obj_quat: ArrayLike, lin_vel: ArrayLike, ang_vel: ArrayLike,
+                  finger_pos: ArrayLike, finger_vel: ArrayLike) -> None:
+        """Teleport the object and the finger (see the engines)."""
 
+    @abstractmethod
     def advance(self, finger_from: ArrayLike, finger_to: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray,
                                                                                FloatArray]:
-        raise NotImplementedError
+        """One recording step of the finger; the object's pose and velocities at its end."""
 
     def __enter__(self) -> Self:
         return self
@@ -92,15 +99,9 @@ class SteppedScene:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def step_from(
-        self,
-        obj_pos: ArrayLike,
-        obj_quat: ArrayLike,
-        lin_vel: ArrayLike,
-        ang_vel: ArrayLike,
-        finger_pos: ArrayLike,
-        finger_next: ArrayLike,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def step_from(self, obj_pos: ArrayLike, obj_quat: ArrayLike, lin_vel: ArrayLike, ang_vel: ArrayLike,
+                  finger_pos: ArrayLike, finger_next: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                                          FloatArray]:
         """``set_state`` (the finger moving at the planned velocity), then ``advance``."""
         a = np.asarray(finger_pos, dtype=float)
         b = np.asarray(finger_next, dtype=float)
